@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tests.conftest import random_flow_clip
 
 from pointworld.data.collate import collate_clips
-from tests.conftest import random_flow_clip
 
 
 def test_collate_packs_each_clip_at_its_offset(rng):

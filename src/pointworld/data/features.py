@@ -1,0 +1,112 @@
+"""Per-point input features of supplementary Table 2, computed on a PackedBatch (torch).
+
+Scene point i of a clip with T frames (one row per point, computed at t = 0 only):
+    [ x0 (3) | color (3) | normal (3) | g_0 .. g_{T-1} (T) | d_0 .. d_{T-1} (T) ]      -> 9 + 2T
+with g_t the clip's gripper openness at step t (mean over its grippers) and
+d_t = min_j || x0_i - r_{t,j} || the distance to the clip's nearest robot point at step t.
+
+Robot point j at step t:
+    [ p_t (3) | magenta (1, 0, 1) (3) | n_t (3) | openness of its gripper at t (1) |
+      v_t (3) | a_t (3) | t / (T - 1) (1) ]                                           -> 17
+with v, a mid-point finite differences over time: v_t = (p_{t+1} - p_{t-1}) / (2 dt) for interior
+t and v_0 = v_{T-1} = 0 (the robot is at rest at the window edges); a is the same rule on v.
+The last channel is a normalised time index so the model can tell the steps apart.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pointworld.geometry.neighbors import nearest_robot_distance_torch
+from pointworld.types import PackedBatch
+
+DT = 0.1
+"""Seconds between frames (10 steps of 0.1 s)."""
+
+ROBOT_FEATURE_DIM = 17
+ROBOT_COLOR = (1.0, 0.0, 1.0)
+"""Constant magenta tag of robot points (Table 2)."""
+
+ROBOT_FEATURE_LAYOUT: dict[str, slice] = {
+    "position": slice(0, 3),
+    "color": slice(3, 6),
+    "normal": slice(6, 9),
+    "openness": slice(9, 10),
+    "velocity": slice(10, 13),
+    "acceleration": slice(13, 16),
+    "time": slice(16, 17),
+}
+
+
+def SCENE_FEATURE_DIM(num_frames: int) -> int:  # noqa: N802 (named like the constant it stands for)
+    """Width of the scene features for T = num_frames frames: 9 + 2T."""
+    return 9 + 2 * num_frames
+
+
+def scene_feature_layout(num_frames: int) -> dict[str, slice]:
+    """Channel slices of `scene_features` for T = num_frames."""
+    T = num_frames
+    return {
+        "position": slice(0, 3),
+        "color": slice(3, 6),
+        "normal": slice(6, 9),
+        "gripper_openness": slice(9, 9 + T),
+        "robot_distance": slice(9 + T, 9 + 2 * T),
+    }
+
+
+def finite_differences_torch(positions: torch.Tensor, dt: float = DT) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mid-point finite differences over the leading (time) axis.
+
+    positions: (T, ...) -> (velocity, acceleration), each (T, ...), zero at t = 0 and t = T - 1.
+    """
+    if not dt > 0:
+        raise ValueError(f"dt: must be positive, got {dt}")
+
+    def mid_point(x: torch.Tensor) -> torch.Tensor:
+        out = torch.zeros_like(x)
+        if x.shape[0] >= 3:
+            out[1:-1] = (x[2:] - x[:-2]) / (2.0 * dt)
+        return out
+
+    velocity = mid_point(positions)
+    return velocity, mid_point(velocity)
+
+
+def scene_features(batch: PackedBatch) -> torch.Tensor:
+    """(sum N, 9 + 2T) scene features of every packed scene point (layout in the module doc)."""
+    T = batch.num_frames
+    clip = batch.scene_batch_index()  # (sum N,)
+    openness = batch.gripper_openness.to(batch.scene_points.dtype)[clip]  # (sum N, T)
+    distance = nearest_robot_distance_torch(
+        batch.scene_points, batch.scene_offsets, batch.robot_positions, batch.robot_offsets
+    )  # (T, sum N)
+    features = torch.cat(
+        [batch.scene_points, batch.scene_colors, batch.scene_normals, openness, distance.transpose(0, 1)],
+        dim=1,
+    )
+    assert features.shape[1] == SCENE_FEATURE_DIM(T)
+    return features
+
+
+def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:
+    """(T, sum R, 17) robot features of every packed robot point at every step (layout in the module doc)."""
+    positions = batch.robot_positions  # (T, sum R, 3)
+    T, R, _ = positions.shape
+    velocity, acceleration = finite_differences_torch(positions, dt)
+    color = positions.new_tensor(ROBOT_COLOR).expand(T, R, 3)
+    time = (torch.arange(T, dtype=positions.dtype, device=positions.device) / max(T - 1, 1)).view(T, 1, 1)
+    features = torch.cat(
+        [
+            positions,
+            color,
+            batch.robot_normals.to(positions.dtype),
+            batch.robot_openness.to(positions.dtype).unsqueeze(-1),
+            velocity,
+            acceleration,
+            time.expand(T, R, 1),
+        ],
+        dim=-1,
+    )
+    assert features.shape[-1] == ROBOT_FEATURE_DIM
+    return features

@@ -1,0 +1,100 @@
+"""Distance from scene points to the nearest robot point at each step (Table 2: d_{t,i}).
+
+d[t, i] = min_j || x0_i - r_{t, j} ||, with x0 the scene points at t = 0 and r_t the robot points
+at step t. Memory stays bounded by working in chunks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+# torch path: at most this many (scene, robot) pairs per distance block (64 MiB of float32).
+PAIR_BUDGET = 16 * 1024 * 1024
+
+
+def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray) -> np.ndarray:
+    """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) float32 distances (one kd-tree per step)."""
+    scene_points = np.asarray(scene_points, dtype=np.float64)
+    robot_positions = np.asarray(robot_positions, dtype=np.float64)
+    if scene_points.ndim != 2 or scene_points.shape[1] != 3:
+        raise ValueError(f"scene_points: expected shape (N, 3), got {scene_points.shape}")
+    if robot_positions.ndim != 3 or robot_positions.shape[2] != 3 or robot_positions.shape[1] == 0:
+        raise ValueError(f"robot_positions: expected shape (T, R>0, 3), got {robot_positions.shape}")
+    out = np.empty((robot_positions.shape[0], len(scene_points)), dtype=np.float32)
+    for t, robot in enumerate(robot_positions):
+        out[t] = cKDTree(robot).query(scene_points, k=1)[0]
+    return out
+
+
+def nearest_robot_distance_torch(
+    scene_points: torch.Tensor,
+    scene_offsets: torch.Tensor,
+    robot_positions: torch.Tensor,
+    robot_offsets: torch.Tensor,
+    pair_budget: int = PAIR_BUDGET,
+    method: str = "auto",
+) -> torch.Tensor:
+    """Packed batch version: each clip's scene points only see that clip's robot points.
+
+    scene_points: (sum N, 3); scene_offsets: (B + 1,); robot_positions: (T, sum R, 3);
+    robot_offsets: (B + 1,). Returns (T, sum N) distances, same dtype/device as scene_points.
+    method: "kdtree" (scipy per clip and step; about 10x faster on CPU), "matmul" (blocked tensor
+    maths, for accelerators) or "auto" (kdtree for CPU tensors, matmul otherwise). Not differentiable.
+    """
+    if method not in ("auto", "kdtree", "matmul"):
+        raise ValueError(f"method: expected 'auto', 'kdtree' or 'matmul', got {method!r}")
+    if method == "kdtree" or (method == "auto" and scene_points.device.type == "cpu"):
+        return _nearest_distance_kdtree(scene_points, scene_offsets, robot_positions, robot_offsets)
+    T = robot_positions.shape[0]
+    out = scene_points.new_empty((T, scene_points.shape[0]))
+    s_off, r_off = scene_offsets.tolist(), robot_offsets.tolist()
+    for b in range(len(s_off) - 1):
+        robot = robot_positions[:, r_off[b] : r_off[b + 1]].to(scene_points.dtype)  # (T, R_b, 3)
+        if robot.shape[1] == 0:
+            raise ValueError(f"robot_offsets: clip {b} has no robot points")
+        chunk = max(1, pair_budget // (T * robot.shape[1]))
+        for start in range(s_off[b], s_off[b + 1], chunk):
+            stop = min(start + chunk, s_off[b + 1])
+            x = scene_points[start:stop]  # (C, 3)
+            out[:, start:stop] = _nearest_distance_block(x, robot)
+    return out
+
+
+def _nearest_distance_block(x: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """x (C, 3), robot (T, R, 3) -> (T, C) nearest distances.
+
+    The nearest robot point is found with one batched matrix product (|x|^2 + |r|^2 - 2 x.r), which
+    is fast but loses precision for small distances; the distance to that point is then recomputed
+    exactly from the coordinate differences.
+    """
+    T = robot.shape[0]
+    x2 = (x * x).sum(-1)  # (C,)
+    r2 = (robot * robot).sum(-1)  # (T, R)
+    xs = x.unsqueeze(0).expand(T, -1, -1)  # (T, C, 3)
+    d2 = torch.baddbmm(
+        r2.unsqueeze(1) + x2.view(1, -1, 1), xs, robot.transpose(1, 2), alpha=-2.0
+    )  # (T, C, R)
+    nearest = torch.gather(robot, 1, d2.argmin(dim=2).unsqueeze(-1).expand(-1, -1, 3))  # (T, C, 3)
+    return (xs - nearest).norm(dim=-1)
+
+
+def _nearest_distance_kdtree(
+    scene_points: torch.Tensor,
+    scene_offsets: torch.Tensor,
+    robot_positions: torch.Tensor,
+    robot_offsets: torch.Tensor,
+) -> torch.Tensor:
+    """Same contract as `nearest_robot_distance_torch`, one scipy kd-tree per clip and step."""
+    scene = scene_points.detach().cpu().double().numpy()
+    robot = robot_positions.detach().cpu().double().numpy()
+    s_off, r_off = scene_offsets.tolist(), robot_offsets.tolist()
+    out = np.empty((robot.shape[0], len(scene)), dtype=np.float64)
+    for b in range(len(s_off) - 1):
+        if r_off[b + 1] == r_off[b]:
+            raise ValueError(f"robot_offsets: clip {b} has no robot points")
+        out[:, s_off[b] : s_off[b + 1]] = nearest_robot_distance(
+            scene[s_off[b] : s_off[b + 1]], robot[:, r_off[b] : r_off[b + 1]]
+        )
+    return torch.from_numpy(out).to(device=scene_points.device, dtype=scene_points.dtype)

@@ -1,0 +1,56 @@
+"""Voxel-grid downsampling: one point per occupied voxel.
+
+Voxels are the axis-aligned cubes [k * s, (k + 1) * s) for integer k per axis (s = voxel size),
+anchored at the world origin so the same point set always gives the same grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(N, 3) points -> (N, 3) int64 integer voxel coordinates floor(p / voxel_size)."""
+    if not voxel_size > 0:
+        raise ValueError(f"voxel_size: expected a positive size in metres, got {voxel_size}")
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points: expected shape (N, 3), got {points.shape}")
+    return np.floor(points.astype(np.float64) / voxel_size).astype(np.int64)
+
+
+def voxel_ids(keys: np.ndarray) -> tuple[np.ndarray, int]:
+    """(N, 3) int voxel keys -> ((N,) int64 dense voxel id in [0, V), number V of occupied voxels).
+
+    Ids follow the lexicographic order of the keys, so they are deterministic.
+    """
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64), 0
+    _, ids = np.unique(keys, axis=0, return_inverse=True)
+    ids = ids.reshape(-1).astype(np.int64)
+    return ids, int(ids.max()) + 1
+
+
+def voxel_sample_indices(
+    points: np.ndarray, voxel_size: float, rng: np.random.Generator | None = None
+) -> np.ndarray:
+    """Pick one point per occupied voxel.
+
+    points: (N, 3). With rng None the pick is deterministic: the point nearest its voxel's centre
+    (ties go to the lowest index); with rng a uniformly random point of each voxel.
+    Returns sorted (V,) int64 indices into points, one per occupied voxel.
+    """
+    keys = voxel_keys(points, voxel_size)
+    ids, _ = voxel_ids(keys)
+    if len(ids) == 0:
+        return np.zeros(0, dtype=np.int64)
+    if rng is None:
+        centres = (keys + 0.5) * voxel_size
+        priority = np.linalg.norm(points.astype(np.float64) - centres, axis=1)
+    else:
+        priority = rng.random(len(ids))
+    # Sort by voxel, then priority, then index: the first entry of each voxel run is its pick.
+    order = np.lexsort((np.arange(len(ids)), priority, ids))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = ids[order[1:]] != ids[order[:-1]]
+    return np.sort(order[first]).astype(np.int64)

@@ -1,0 +1,116 @@
+"""Table 2 features: documented layout, checked channel by channel against hand computations."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tests.conftest import random_flow_clip
+
+from pointworld.data.collate import collate_clips
+from pointworld.data.features import (
+    DT,
+    ROBOT_FEATURE_DIM,
+    ROBOT_FEATURE_LAYOUT,
+    SCENE_FEATURE_DIM,
+    finite_differences_torch,
+    robot_features,
+    scene_feature_layout,
+    scene_features,
+)
+from pointworld.types import RobotFlows
+
+
+def _batch(rng, horizon=5):
+    clips = [
+        random_flow_clip(rng, num_points=n, num_robot=r, horizon=horizon) for n, r in [(60, 20), (35, 9)]
+    ]
+    clips[1].robot.positions += np.float32(2.0)  # far from clip 0: cross-clip matches would show
+    clips[1].robot.gripper_openness[:] = np.float32(0.25)
+    return clips, collate_clips(clips)
+
+
+def test_scene_feature_layout(rng):
+    clips, batch = _batch(rng)
+    T = batch.num_frames
+    f = scene_features(batch)
+    assert f.shape == (95, SCENE_FEATURE_DIM(T)) and SCENE_FEATURE_DIM(T) == 9 + 2 * T
+    lay = scene_feature_layout(T)
+    start = 0
+    for clip in clips:
+        n = clip.scene.num_points
+        rows = f[start : start + n].numpy()
+        np.testing.assert_allclose(rows[:, lay["position"]], clip.scene.points)
+        np.testing.assert_allclose(rows[:, lay["color"]], clip.scene.colors)
+        np.testing.assert_allclose(rows[:, lay["normal"]], clip.scene.normals)
+        openness = clip.robot.gripper_openness.mean(1)  # (T,)
+        np.testing.assert_allclose(rows[:, lay["gripper_openness"]], np.broadcast_to(openness, (n, T)))
+        brute = np.linalg.norm(clip.scene.points[:, None, None] - clip.robot.positions[None], axis=-1).min(
+            -1
+        )  # (N, T)
+        np.testing.assert_allclose(rows[:, lay["robot_distance"]], brute, rtol=1e-5, atol=1e-6)
+        start += n
+
+
+def test_robot_feature_layout(rng):
+    clips, batch = _batch(rng)
+    f = robot_features(batch)
+    T = batch.num_frames
+    assert f.shape == (T, 29, ROBOT_FEATURE_DIM) and ROBOT_FEATURE_DIM == 17
+    L = ROBOT_FEATURE_LAYOUT
+    np.testing.assert_allclose(f[..., L["position"]], batch.robot_positions)
+    np.testing.assert_array_equal(f[..., L["color"]], torch.tensor([1.0, 0.0, 1.0]).expand(T, 29, 3))
+    np.testing.assert_allclose(f[..., L["normal"]], batch.robot_normals)
+    np.testing.assert_allclose(f[:, 20:, 9].numpy(), 0.25)  # clip 1's gripper, every point and step
+    np.testing.assert_allclose(
+        f[:, :20, 9].numpy(), np.broadcast_to(clips[0].robot.gripper_openness, (T, 20))
+    )
+    np.testing.assert_allclose(f[:, 0, 16].numpy(), np.arange(T) / (T - 1))
+
+
+def _robot_batch(positions: np.ndarray, rng):
+    clip = random_flow_clip(rng, num_points=10, num_robot=positions.shape[1], horizon=positions.shape[0] - 1)
+    clip.robot = RobotFlows(
+        positions=positions.astype(np.float32),
+        normals=clip.robot.normals,
+        gripper_openness=clip.robot.gripper_openness,
+        gripper_index=clip.robot.gripper_index,
+    )
+    return collate_clips([clip])
+
+
+def test_static_robot_has_zero_velocity_and_acceleration(rng):
+    pos = np.broadcast_to(rng.normal(size=(1, 7, 3)), (11, 7, 3))
+    f = robot_features(_robot_batch(pos, rng))
+    assert torch.all(f[..., 10:16] == 0)
+
+
+def test_constant_velocity_robot(rng):
+    T, v = 11, np.array([0.3, -0.1, 0.05])
+    pos = rng.normal(size=(1, 5, 3)) + np.arange(T)[:, None, None] * DT * v
+    f = robot_features(_robot_batch(pos, rng)).double()
+    vel, acc = f[..., 10:13].numpy(), f[..., 13:16].numpy()
+    np.testing.assert_allclose(vel[1:-1], np.broadcast_to(v, (T - 2, 5, 3)), atol=1e-4)
+    assert np.all(vel[[0, -1]] == 0)  # at rest at the window edges
+    # the boundary zeros make the acceleration jump next to the ends: a_1 = (v - 0) / (2 dt)
+    np.testing.assert_allclose(acc[1], np.broadcast_to(v / (2 * DT), (5, 3)), atol=1e-3)
+    np.testing.assert_allclose(acc[-2], np.broadcast_to(-v / (2 * DT), (5, 3)), atol=1e-3)
+    np.testing.assert_allclose(acc[2:-2], 0, atol=1e-3)
+    assert np.all(acc[[0, -1]] == 0)
+
+
+def test_finite_differences_match_reference(rng):
+    pos = rng.normal(size=(9, 4, 3))
+    vel, acc = finite_differences_torch(torch.from_numpy(pos), dt=0.2)
+    ref_v = np.zeros_like(pos)
+    ref_v[1:-1] = (pos[2:] - pos[:-2]) / 0.4
+    ref_a = np.zeros_like(pos)
+    ref_a[1:-1] = (ref_v[2:] - ref_v[:-2]) / 0.4
+    np.testing.assert_allclose(vel.numpy(), ref_v, atol=1e-12)
+    np.testing.assert_allclose(acc.numpy(), ref_a, atol=1e-12)
+    try:  # the robots helper's numpy implementation, where present, must agree
+        from pointworld.robots.flows import finite_differences
+    except ImportError:
+        return
+    rv, ra = finite_differences(pos, 0.2)
+    np.testing.assert_allclose(vel.numpy(), rv, atol=1e-12)
+    np.testing.assert_allclose(acc.numpy(), ra, atol=1e-12)
