@@ -5,7 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pointworld.types import FlowClip, RobotFlows, SceneState
+from pointworld.types import (
+    CameraFlows,
+    CameraIntrinsics,
+    FlowClip,
+    RawClip,
+    RGBDView,
+    RobotFlows,
+    RobotTrajectory,
+    SceneState,
+)
 
 
 def random_flow_clip(
@@ -44,3 +53,77 @@ def random_flow_clip(
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+def _rotation_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def random_raw_clip(
+    rng: np.random.Generator,
+    clip_id: str,
+    cameras: tuple[str, ...] = ("left", "head"),
+    frames: int = 4,
+    points: int = 37,
+    size: tuple[int, int] = (9, 6),
+    domain: str = "sim",
+    category: str | None = "rigid",
+) -> RawClip:
+    """A small well-formed RawClip with random content in every field (sizes chosen to be awkward).
+
+    Camera i has points + 3 i points, a few unknown / untrusted depth pixels, and (camera 0 only) a
+    segmentation image; the robot is a "free_2f85" trajectory (position, unit quaternion, fingers).
+    """
+    width, height = size
+    cams = []
+    for i, name in enumerate(cameras):
+        nc = points + 3 * i  # cameras differ in point count
+        depth = rng.uniform(0.3, 2.5, size=(height, width)).astype(np.float32)
+        depth[0, :3] = 0.0  # unknown pixels
+        depth[1, 0] = 0.0002  # positive but below half a millimetre: must stay valid
+        valid = depth > 0
+        valid[2, 2] = False  # a pixel with depth that is not trusted
+        T = np.eye(4)
+        T[:3, :3] = _rotation_z(rng.uniform(-3, 3))
+        T[:3, 3] = rng.normal(size=3)
+        view = RGBDView(
+            name=name,
+            rgb=rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8),
+            depth=depth,
+            intrinsics=CameraIntrinsics(fx=7.3 + i, fy=7.1, cx=4.2, cy=2.9, width=width, height=height),
+            T_world_cam=T,
+            depth_valid=valid,
+            segmentation=rng.integers(-1, 70000, size=(height, width)).astype(np.int32) if i == 0 else None,
+        )
+        normals = rng.normal(size=(nc, 3)).astype(np.float32)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        cams.append(
+            CameraFlows(
+                view=view,
+                flows=rng.normal(size=(frames, nc, 3)).astype(np.float32),
+                colors=rng.integers(0, 256, size=(nc, 3), dtype=np.uint8),
+                normals=normals,
+                visibility=rng.uniform(size=(frames, nc)) > 0.3,
+                depth_valid=rng.uniform(size=nc) > 0.2,
+            )
+        )
+    metadata = {"seed": int(rng.integers(1000)), "source": "test", "nested": {"a": [1, 2.5]}}
+    if category is not None:
+        metadata["category"] = category
+    quat = rng.normal(size=(frames, 4))
+    qpos = np.concatenate(
+        [rng.uniform(-0.3, 0.3, (frames, 3)), quat / np.linalg.norm(quat, axis=1, keepdims=True),
+         rng.uniform(0, 0.5, (frames, 6))], axis=1
+    )  # (T, 13) in the free_2f85 layout
+    return RawClip(
+        clip_id=clip_id,
+        domain=domain,
+        cameras=tuple(cams),
+        robot=RobotTrajectory(
+            embodiment="free_2f85",
+            qpos=qpos,
+            gripper=rng.uniform(0, 1, size=(frames, 1)).astype(np.float32),
+        ),
+        metadata=metadata,
+    )
