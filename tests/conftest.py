@@ -1,9 +1,13 @@
 """Shared test helpers: small random clips built directly from the core types."""
-
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
+
+# MuJoCo picks its GL backend at first import, so set it before any test imports mujoco.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 from pointworld.types import (
     CameraFlows,

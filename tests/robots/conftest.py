@@ -1,0 +1,5 @@
+"""Headless rendering for the robot and demo tests: MuJoCo picks its GL backend when first imported."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
