@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from pointworld.types import (
+    CameraFlows,
     CameraIntrinsics,
     FlowClip,
     RGBDView,
@@ -37,6 +38,28 @@ def test_intrinsics_reject_bad_focal_and_size():
         CameraIntrinsics(1.0, 1.0, 0, 0, 0, 10)
     with pytest.raises(ValueError, match="finite"):
         CameraIntrinsics(float("nan"), 1.0, 0, 0, 10, 10)
+
+
+def test_intrinsics_reject_fractional_size_and_skew():
+    with pytest.raises(ValueError, match="intrinsics.width: must be a whole number"):
+        CameraIntrinsics(1.0, 1.0, 0, 0, 10.5, 10)
+    intr = CameraIntrinsics(1.0, 1.0, 0, 0, np.int64(10), 12.0)
+    assert type(intr.width) is int and type(intr.height) is int and intr.height == 12
+    K = np.array([[100.0, 0.3, 16.0], [0, 100.0, 12.0], [0, 0, 1]])
+    with pytest.raises(ValueError, match=r"K: expected .*\(no skew\)"):
+        CameraIntrinsics.from_matrix(K, 32, 24)
+
+
+def test_rgb_and_colors_must_fit_uint8():
+    rgb = np.zeros((24, 32, 3), np.int64)
+    assert _view(rgb=rgb).rgb is rgb  # integer RGB within 0..255 is accepted as given
+    rgb[1, 2, 0] = 256
+    with pytest.raises(ValueError, match=r"view\[cam0\]\.rgb: values must lie in 0\.\.255"):
+        _view(rgb=rgb)
+    flows = np.zeros((2, 3, 3), np.float32)
+    colors = np.array([[0, 0, 0], [1, 2, 3], [-1, 0, 0]])
+    with pytest.raises(ValueError, match=r"camera\[cam0\]\.colors: values must lie in 0\.\.255"):
+        CameraFlows(_view(), flows, colors, np.zeros((3, 3), np.float32), np.ones((2, 3), bool), np.ones(3, bool))
 
 
 def test_intrinsics_matrix_round_trip_and_scaling():

@@ -56,6 +56,16 @@ def check_array(
     return value
 
 
+def check_byte_range(name: str, value: np.ndarray) -> np.ndarray:
+    """Check that an integer array documented as uint8 (RGB) holds only 0..255, so storing it as
+    uint8 cannot wrap values silently. Returns the array unchanged."""
+    if value.dtype != np.uint8 and value.size and (value.min() < 0 or value.max() > 255):
+        raise ValueError(
+            f"{name}: values must lie in 0..255 (uint8 RGB), got [{value.min()}, {value.max()}]"
+        )
+    return value
+
+
 def check_rigid_transform(name: str, T: np.ndarray, tol: float = 1e-4) -> np.ndarray:
     """Check a 4x4 homogeneous rigid transform: orthonormal rotation with det +1, last row 0 0 0 1."""
     check_array(name, T, (4, 4))
@@ -89,6 +99,12 @@ class CameraIntrinsics:
                 raise ValueError(f"intrinsics.{key}: must be finite, got {v}")
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        for key in ("width", "height"):
+            v = getattr(self, key)
+            whole = isinstance(v, (int, np.integer)) or (isinstance(v, (float, np.floating)) and float(v).is_integer())
+            if isinstance(v, bool) or not whole:
+                raise ValueError(f"intrinsics.{key}: must be a whole number of pixels, got {v!r}")
+            object.__setattr__(self, key, int(v))  # numpy ints and whole floats become plain ints
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"intrinsics: image size must be positive, got {self.width}x{self.height}")
 
@@ -99,7 +115,10 @@ class CameraIntrinsics:
 
     @classmethod
     def from_matrix(cls, K: np.ndarray, width: int, height: int) -> CameraIntrinsics:
-        check_array("K", np.asarray(K, dtype=np.float64), (3, 3))
+        """From a (3, 3) pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; skew is not supported."""
+        K = check_array("K", np.asarray(K, dtype=np.float64), (3, 3))
+        if not np.allclose([K[0, 1], K[1, 0], K[2, 0], K[2, 1], K[2, 2]], [0, 0, 0, 0, 1], atol=1e-9):
+            raise ValueError(f"K: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew), got {K.tolist()}")
         return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
 
     def scaled(self, width: int, height: int) -> CameraIntrinsics:
@@ -130,6 +149,7 @@ class RGBDView:
     def __post_init__(self) -> None:
         h, w = self.intrinsics.height, self.intrinsics.width
         check_array(f"view[{self.name}].rgb", self.rgb, (h, w, 3), kind="u")
+        check_byte_range(f"view[{self.name}].rgb", self.rgb)
         check_array(f"view[{self.name}].depth", self.depth, (h, w))
         if (self.depth < 0).any():
             raise ValueError(f"view[{self.name}].depth: negative depths; use 0 for unknown pixels")
@@ -233,6 +253,7 @@ class CameraFlows:
         check_array(f"camera[{name}].flows", self.flows, (None, None, 3))
         T, Nc, _ = self.flows.shape
         check_array(f"camera[{name}].colors", self.colors, (Nc, 3), kind="u")
+        check_byte_range(f"camera[{name}].colors", self.colors)
         check_array(f"camera[{name}].normals", self.normals, (Nc, 3))
         check_array(f"camera[{name}].visibility", self.visibility, (T, Nc), kind="b")
         check_array(f"camera[{name}].depth_valid", self.depth_valid, (Nc,), kind="b")

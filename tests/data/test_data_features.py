@@ -12,7 +12,6 @@ from pointworld.data.features import (
     ROBOT_FEATURE_DIM,
     ROBOT_FEATURE_LAYOUT,
     SCENE_FEATURE_DIM,
-    finite_differences_torch,
     robot_features,
     scene_feature_layout,
     scene_features,
@@ -96,21 +95,3 @@ def test_constant_velocity_robot(rng):
     np.testing.assert_allclose(acc[-2], np.broadcast_to(-v / (2 * DT), (5, 3)), atol=1e-3)
     np.testing.assert_allclose(acc[2:-2], 0, atol=1e-3)
     assert np.all(acc[[0, -1]] == 0)
-
-
-def test_finite_differences_match_reference(rng):
-    pos = rng.normal(size=(9, 4, 3))
-    vel, acc = finite_differences_torch(torch.from_numpy(pos), dt=0.2)
-    ref_v = np.zeros_like(pos)
-    ref_v[1:-1] = (pos[2:] - pos[:-2]) / 0.4
-    ref_a = np.zeros_like(pos)
-    ref_a[1:-1] = (ref_v[2:] - ref_v[:-2]) / 0.4
-    np.testing.assert_allclose(vel.numpy(), ref_v, atol=1e-12)
-    np.testing.assert_allclose(acc.numpy(), ref_a, atol=1e-12)
-    try:  # the robots helper's numpy implementation, where present, must agree
-        from pointworld.robots.flows import finite_differences
-    except ImportError:
-        return
-    rv, ra = finite_differences(pos, 0.2)
-    np.testing.assert_allclose(vel.numpy(), rv, atol=1e-12)
-    np.testing.assert_allclose(acc.numpy(), ra, atol=1e-12)

@@ -229,6 +229,25 @@ def test_camera_choice(rng):
         build_flow_clip(raw, SMALL_VOXEL, None, camera_names=["nope"], robot_flows=robot)
 
 
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("max_scene_points", 0, "must be positive"),
+        ("voxel_size", -0.01, "must be positive"),
+        ("crop_buffer", -1.0, "must be non-negative"),
+        ("reflect_prob", 1.5, r"must lie in \[0, 1\]"),
+        ("scale_range", (1.1, 0.9), "0 < min <= max"),
+        ("image_size", (320, 0), "positive"),
+        ("num_cameras", 0, "at least 1"),  # an error even in evaluation, where it would not be used
+    ],
+)
+def test_bad_settings_name_the_field(rng, field, value, message):
+    raw, robot = _raw(rng, num_cameras=1), _robot(rng)
+    cfg = dataclasses.replace(SMALL_VOXEL, **{field: value})
+    with pytest.raises(ValueError, match=rf"PreprocessConfig\.{field}: .*{message}"):
+        build_flow_clip(raw, cfg, None, robot_flows=robot)
+
+
 def test_views_are_resized_with_matching_intrinsics(rng):
     raw, robot = _raw(rng, num_cameras=1), _robot(rng)
     cfg = dataclasses.replace(SMALL_VOXEL, image_size=(16, 12))

@@ -238,7 +238,13 @@ def test_writer_refuses_bad_input(tmp_path):
     far.cameras[0].view.depth[0, 0] = 70.0
     with pytest.raises(ValueError, match=r"camera\[left\]\.view\.depth: depth 70\.000 m exceeds"):
         writer.write(far)
-    writer.write(clips[1])  # the failed write left the writer usable
+    wide = make_clips(1)[0]
+    wide.clip_id = "wide"
+    wide.cameras[1].view.rgb = wide.cameras[1].view.rgb.astype(np.int64)
+    wide.cameras[1].view.rgb[0, 0, 0] = 300  # a uint8 cast would silently store 44
+    with pytest.raises(ValueError, match=r"camera\[head\]\.view\.rgb: values must lie in 0\.\.255"):
+        writer.write(wide)
+    writer.write(clips[1])  # the failed writes left the writer usable
     writer.close()
     assert list_clip_ids(tmp_path / "w") == ["clip000", "clip001"]
     with pytest.raises(FileExistsError):
@@ -316,3 +322,8 @@ def test_data_info_and_verify_commands(tmp_path, capsys):
 
     assert main(["data", "info", str(tmp_path / "nowhere")]) == 2
     assert "not a shard folder" in capsys.readouterr().err
+    # not a shard folder at all: bad input (exit 2), one error line naming the path, for both commands
+    for command in ("info", "verify"):
+        assert main(["data", command, str(tmp_path / "nowhere")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "nowhere" in err and "not a shard folder" in err

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pointworld.geometry.bounds import within_bounds_over_clip
-from pointworld.geometry.voxel import voxel_keys, voxel_sample_indices
+from pointworld.geometry.voxel import voxel_ids, voxel_keys, voxel_sample_indices
 
 
 @settings(max_examples=40, deadline=None)
@@ -59,3 +59,13 @@ def test_bounds_filter_drops_points_that_ever_leave():
     np.testing.assert_array_equal(within_bounds_over_clip(flows, 3.0), [True, False, True, False, False])
     with pytest.raises(ValueError, match="flows"):
         within_bounds_over_clip(np.zeros((4, 3)), 3.0)
+
+
+@pytest.mark.parametrize("spread", [5, 2**40])
+def test_voxel_ids_follow_lexicographic_key_order(rng, spread):
+    keys = rng.integers(-spread, spread, size=(300, 3))
+    keys[100:200] = keys[:100]  # shared voxels
+    ids, count = voxel_ids(keys)
+    _, expected = np.unique(keys, axis=0, return_inverse=True)
+    np.testing.assert_array_equal(ids, expected.reshape(-1))
+    assert count == len(np.unique(keys, axis=0))

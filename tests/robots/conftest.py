@@ -1,4 +1,4 @@
-"""Headless rendering for the robot and demo tests: MuJoCo picks its GL backend when first imported."""
+"""Headless rendering for the robot tests: MuJoCo picks its GL backend when first imported."""
 
 import os
 

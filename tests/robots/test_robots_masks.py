@@ -8,7 +8,7 @@ from scipy.ndimage import binary_dilation
 
 from pointworld.geometry.cameras import project_points
 from pointworld.robots import get_embodiment
-from pointworld.robots.masks import robot_mask
+from pointworld.robots.masks import robot_mask, robot_ray_depth
 from pointworld.robots.surface import sample_link_surfaces
 from pointworld.types import CameraIntrinsics
 
@@ -76,7 +76,17 @@ def test_mask_matches_segmentation_render():
         renderer.enable_segmentation_rendering()
         renderer.update_scene(data, camera="cam")
         seg = renderer.render()
+        renderer.disable_segmentation_rendering()
+        renderer.enable_depth_rendering()
+        renderer.update_scene(data, camera="cam")
+        depth = renderer.render()  # metres along the optical axis
     rendered = seg[..., 0] >= 0
     mask = robot_mask(emb, qpos, intr, T)
     assert rendered.sum() > 100
     assert (mask != rendered).sum() <= 0.01 * rendered.sum()
+    # The ray-cast depth is optical-axis depth (what depth images hold), not the length along the ray.
+    ray_depth = robot_ray_depth(emb, qpos, intr, T)
+    both = mask & rendered
+    off_axis = both & (np.hypot(*np.meshgrid(np.arange(intr.width) - intr.cx, np.arange(intr.height) - intr.cy)) > 30)
+    assert off_axis.sum() > 50  # pixels where ray length and depth differ by > 1 %
+    assert np.median(np.abs(ray_depth[both] - depth[both])) < 5e-4

@@ -10,17 +10,29 @@ from pointworld.reporting import emit
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("data", help="inspect and verify clip shard folders")
+    parser = sub.add_parser(
+        "data",
+        help="inspect and verify clip shard folders",
+        description="Inspect and verify a clip shard folder (WebDataset tar shards + manifest.json).",
+    )
     data_sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
     data_sub.required = True
 
-    info = data_sub.add_parser("info", help="summarise a shard folder: shards, clips, domains, stats")
+    info = data_sub.add_parser(
+        "info",
+        help="summarise a shard folder: shards, clips, domains, stats",
+        description="Summarise a shard folder from its manifest (reads no shard): shard and clip counts, "
+        "bytes, clips per domain and category, and the generator's stats.",
+    )
     info.add_argument("dir", help="shard folder (holds manifest.json)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=_info)
 
     verify = data_sub.add_parser(
-        "verify", help="check every shard's size and sha256 against the manifest and decode every clip"
+        "verify",
+        help="check every shard's size and sha256 against the manifest and decode every clip",
+        description="Check every shard's size and sha256 against the manifest and decode every clip. "
+        "Exit status: 0 intact, 1 corrupt (the first problem is reported), 2 not a shard folder.",
     )
     verify.add_argument("dir", help="shard folder (holds manifest.json)")
     verify.add_argument("--json", action="store_true", help="print one JSON object")

@@ -8,8 +8,9 @@ d_t = min_j || x0_i - r_{t,j} || the distance to the clip's nearest robot point 
 Robot point j at step t:
     [ p_t (3) | magenta (1, 0, 1) (3) | n_t (3) | openness of its gripper at t (1) |
       v_t (3) | a_t (3) | t / (T - 1) (1) ]                                           -> 17
-with v, a mid-point finite differences over time: v_t = (p_{t+1} - p_{t-1}) / (2 dt) for interior
-t and v_0 = v_{T-1} = 0 (the robot is at rest at the window edges); a is the same rule on v.
+with v, a mid-point finite differences over time (pointworld.geometry.differences):
+v_t = (p_{t+1} - p_{t-1}) / (2 dt) for interior t and v_0 = v_{T-1} = 0 (the robot is at rest at the
+window edges); a is the same rule on v.
 The last channel is a normalised time index so the model can tell the steps apart.
 """
 
@@ -17,10 +18,11 @@ from __future__ import annotations
 
 import torch
 
+from pointworld.geometry.differences import DEFAULT_DT, finite_differences
 from pointworld.geometry.neighbors import nearest_robot_distance_torch
 from pointworld.types import PackedBatch
 
-DT = 0.1
+DT = DEFAULT_DT
 """Seconds between frames (10 steps of 0.1 s)."""
 
 ROBOT_FEATURE_DIM = 17
@@ -55,24 +57,6 @@ def scene_feature_layout(num_frames: int) -> dict[str, slice]:
     }
 
 
-def finite_differences_torch(positions: torch.Tensor, dt: float = DT) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mid-point finite differences over the leading (time) axis.
-
-    positions: (T, ...) -> (velocity, acceleration), each (T, ...), zero at t = 0 and t = T - 1.
-    """
-    if not dt > 0:
-        raise ValueError(f"dt: must be positive, got {dt}")
-
-    def mid_point(x: torch.Tensor) -> torch.Tensor:
-        out = torch.zeros_like(x)
-        if x.shape[0] >= 3:
-            out[1:-1] = (x[2:] - x[:-2]) / (2.0 * dt)
-        return out
-
-    velocity = mid_point(positions)
-    return velocity, mid_point(velocity)
-
-
 def scene_features(batch: PackedBatch) -> torch.Tensor:
     """(sum N, 9 + 2T) scene features of every packed scene point (layout in the module doc)."""
     T = batch.num_frames
@@ -93,7 +77,7 @@ def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:
     """(T, sum R, 17) robot features of every packed robot point at every step (layout in the module doc)."""
     positions = batch.robot_positions  # (T, sum R, 3)
     T, R, _ = positions.shape
-    velocity, acceleration = finite_differences_torch(positions, dt)
+    velocity, acceleration = finite_differences(positions, dt)
     color = positions.new_tensor(ROBOT_COLOR).expand(T, R, 3)
     time = (torch.arange(T, dtype=positions.dtype, device=positions.device) / max(T - 1, 1)).view(T, 1, 1)
     features = torch.cat(

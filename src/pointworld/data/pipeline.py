@@ -31,6 +31,33 @@ from pointworld.geometry.crop import cap_indices, multi_sphere_crop
 from pointworld.geometry.voxel import voxel_sample_indices
 from pointworld.types import FlowClip, RawClip, RobotFlows, SceneState
 
+_POSITIVE = ("workspace_half_extent", "voxel_size", "max_scene_points", "max_robot_points")
+_NON_NEGATIVE = ("crop_max_spheres", "crop_buffer", "yaw_range", "color_translate_ratio", "color_jitter_std")
+_FRACTIONS = (
+    "reflect_prob", "autocontrast_prob", "autocontrast_blend_max", "color_translate_prob", "color_jitter_prob",
+)  # fmt: skip
+
+
+def check_preprocess_config(cfg: PreprocessConfig) -> None:
+    """Raise ValueError naming the first PreprocessConfig field outside its valid range."""
+    for name in _POSITIVE + _NON_NEGATIVE + _FRACTIONS:
+        value = getattr(cfg, name)
+        if name in _POSITIVE and not value > 0:
+            raise ValueError(f"PreprocessConfig.{name}: must be positive, got {value}")
+        if name in _NON_NEGATIVE and not value >= 0:
+            raise ValueError(f"PreprocessConfig.{name}: must be non-negative, got {value}")
+        if name in _FRACTIONS and not 0 <= value <= 1:
+            raise ValueError(f"PreprocessConfig.{name}: must lie in [0, 1], got {value}")
+    for name in ("crop_radius_range", "scale_range"):
+        lo, hi = getattr(cfg, name)
+        if not 0 < lo <= hi:
+            raise ValueError(f"PreprocessConfig.{name}: expected (min, max) with 0 < min <= max, got {(lo, hi)}")
+    width, height = cfg.image_size
+    if not (int(width) == width > 0 and int(height) == height > 0):
+        raise ValueError(f"PreprocessConfig.image_size: expected positive (width, height), got {cfg.image_size}")
+    if cfg.num_cameras is not None and cfg.num_cameras < 1:
+        raise ValueError(f"PreprocessConfig.num_cameras: expected at least 1 or None, got {cfg.num_cameras}")
+
 
 def _robot_flows_for(raw: RawClip, num_points: int) -> RobotFlows:
     # Imported here so the data pipeline loads without the robot models (and MuJoCo) until needed.
@@ -54,6 +81,7 @@ def build_flow_clip(
     raw.robot. Returns a FlowClip whose metadata["preprocess"] records the cameras, the centre and
     the sampled augmentation.
     """
+    check_preprocess_config(cfg)
     cameras = choose_cameras(raw.cameras, cfg.num_cameras, rng, camera_names)
     fused = fuse_cameras(cameras)
     robot = robot_flows if robot_flows is not None else _robot_flows_for(raw, cfg.max_robot_points)

@@ -63,7 +63,14 @@ from typing import IO, Any
 import numpy as np
 
 from pointworld.atomic import atomic_open, atomic_write_text
-from pointworld.types import CameraFlows, CameraIntrinsics, RawClip, RGBDView, RobotTrajectory
+from pointworld.types import (
+    CameraFlows,
+    CameraIntrinsics,
+    RawClip,
+    RGBDView,
+    RobotTrajectory,
+    check_byte_range,
+)
 
 SCHEMA_VERSION = 1
 FORMAT_NAME = "pointworld-shards"
@@ -150,9 +157,9 @@ def _check_name(kind: str, name: str) -> None:
 def _encode_camera(cam: CameraFlows) -> dict[str, bytes]:
     name = cam.name
     _check_name("camera name", name)
-    colors = cam.colors
-    if colors.size and (colors.min() < 0 or colors.max() > 255):
-        raise ValueError(f"camera[{name}].colors: values must lie in 0..255")
+    # The dataclasses are mutable, so re-check what the uint8 casts below would wrap silently.
+    colors = check_byte_range(f"camera[{name}].colors", cam.colors)
+    check_byte_range(f"camera[{name}].view.rgb", cam.view.rgb)
     normals16 = cam.normals.astype(np.float16)
     if not np.isfinite(normals16).all():
         raise ValueError(f"camera[{name}].normals: values overflow float16; normals must be unit vectors")

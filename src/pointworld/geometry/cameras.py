@@ -8,10 +8,13 @@ length). `T_world_cam` (4, 4) maps camera-frame points into the world frame.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
-from pointworld.types import CameraIntrinsics, RGBDView
+if TYPE_CHECKING:  # annotations only: geometry imports nothing of ours at run time
+    from pointworld.types import CameraIntrinsics, RGBDView
 
 # Points closer than this to the camera plane are treated as behind it (their uv is not meaningful).
 MIN_DEPTH = 1e-6

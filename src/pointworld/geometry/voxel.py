@@ -26,7 +26,15 @@ def voxel_ids(keys: np.ndarray) -> tuple[np.ndarray, int]:
     """
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64), 0
-    _, ids = np.unique(keys, axis=0, return_inverse=True)
+    shifted = keys - keys.min(axis=0)  # (N, 3) non-negative
+    span = shifted.max(axis=0).astype(np.float64) + 1
+    if span.prod() < 2.0**62:
+        # Mixed-radix linear index: same order as the keys' lexicographic order, and a 1-D unique is
+        # ~40x faster than np.unique(axis=0) on (N, 3) rows.
+        linear = (shifted[:, 0] * int(span[1]) + shifted[:, 1]) * int(span[2]) + shifted[:, 2]
+        _, ids = np.unique(linear, return_inverse=True)
+    else:  # coordinates too far apart for one int64
+        _, ids = np.unique(keys, axis=0, return_inverse=True)
     ids = ids.reshape(-1).astype(np.int64)
     return ids, int(ids.max()) + 1
 

@@ -144,13 +144,18 @@ def _hide_collision_geoms_and_sites(root: ET.Element) -> None:
         site.set("group", str(COLLISION_GROUP))
 
 
-@cache
-def _gripper_xml() -> str:
-    """The fixed-up 2F-85 MJCF text (see the module docstring)."""
-    path = gripper_2f85_xml_path()
+def _load_robosuite_xml(path: Path) -> ET.Element:
+    """Parse a robosuite MJCF with absolute mesh paths and its collision geoms and sites hidden."""
     root = ET.parse(path).getroot()
     _absolute_mesh_files(root, path.parent)
     _hide_collision_geoms_and_sites(root)
+    return root
+
+
+@cache
+def _gripper_xml() -> str:
+    """The fixed-up 2F-85 MJCF text (see the module docstring)."""
+    root = _load_robosuite_xml(gripper_2f85_xml_path())
     asset = root.find("asset")
     # Drop later declarations of a repeated mesh name (the repeated one names a file that is not shipped).
     seen: set[str] = set()
@@ -220,10 +225,7 @@ def free_2f85_spec() -> mujoco.MjSpec:
 
 @cache
 def _panda_xml() -> str:
-    path = panda_xml_path()
-    root = ET.parse(path).getroot()
-    _absolute_mesh_files(root, path.parent)
-    _hide_collision_geoms_and_sites(root)
+    root = _load_robosuite_xml(panda_xml_path())
     for el in root.findall("actuator"):
         root.remove(el)
     return ET.tostring(root, encoding="unicode")

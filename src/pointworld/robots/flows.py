@@ -1,38 +1,18 @@
-"""Robot flows: link-fixed surface points carried through time by forward kinematics (+ their derivatives)."""
+"""Robot flows: link-fixed surface points carried through time by forward kinematics.
+
+Their velocity and acceleration (`finite_differences`, re-exported from pointworld.geometry.differences)
+are mid-point finite differences with zeros at the window ends.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
+from pointworld.geometry.differences import DEFAULT_DT, finite_differences
 from pointworld.robots.surface import SurfaceSample
 from pointworld.types import RobotFlows, check_array
 
-DEFAULT_DT = 0.1
-"""Seconds between frames of a model window (10 steps of 0.1 s)."""
-
-
-def _mid_point(x, dt: float):
-    """Central difference over axis 0 with zeros at both ends (the robot is at rest at the window edges)."""
-    out = x * 0  # zeros of the same type, dtype and device (numpy or torch)
-    if x.shape[0] >= 3:
-        out[1:-1] = (x[2:] - x[:-2]) / (2.0 * dt)
-    return out
-
-
-def finite_differences(positions, dt: float = DEFAULT_DT):
-    """Velocity and acceleration of point trajectories by mid-point finite differences (Table 2 / A.7).
-
-    positions: (T, R, 3) numpy array or torch tensor -> (vel, acc), each (T, R, 3) of the same type:
-    vel[t] = (p[t+1] - p[t-1]) / (2 dt) for 0 < t < T-1 and vel[0] = vel[T-1] = 0;
-    acc is the same rule applied to vel (so also zero at both ends).
-    """
-    if not dt > 0:
-        raise ValueError(f"dt: must be positive, got {dt}")
-    if not isinstance(positions, (np.ndarray, torch.Tensor)) or positions.ndim != 3 or positions.shape[-1] != 3:
-        raise ValueError(f"positions: expected a (T, R, 3) array, got {getattr(positions, 'shape', type(positions))}")
-    vel = _mid_point(positions, dt)
-    return vel, _mid_point(vel, dt)
+__all__ = ["DEFAULT_DT", "build_robot_flows", "finite_differences", "transform_surface"]
 
 
 def transform_surface(link_poses: np.ndarray, sample: SurfaceSample) -> tuple[np.ndarray, np.ndarray]:

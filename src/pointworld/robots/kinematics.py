@@ -15,6 +15,8 @@ import mujoco
 import numpy as np
 import torch
 
+from pointworld.geometry.se3 import axis_angle_to_matrix_torch, quat_to_matrix_torch
+
 FREE = int(mujoco.mjtJoint.mjJNT_FREE)
 BALL = int(mujoco.mjtJoint.mjJNT_BALL)
 SLIDE = int(mujoco.mjtJoint.mjJNT_SLIDE)
@@ -59,7 +61,7 @@ class KinematicTree:
             kw = {"dtype": dtype, "device": device}
             self._constants[key] = {
                 "body_pos": torch.as_tensor(self.body_pos, **kw),
-                "body_rot": quat_to_matrix(torch.as_tensor(self.body_quat, **kw)),  # (nbody, 3, 3)
+                "body_rot": quat_to_matrix_torch(torch.as_tensor(self.body_quat, **kw)),  # (nbody, 3, 3)
                 "axis": {j.qpos_adr: torch.tensor(j.axis, **kw) for js in self.joints for j in js},
                 "anchor": {j.qpos_adr: torch.tensor(j.pos, **kw) for js in self.joints for j in js},
             }
@@ -150,38 +152,16 @@ def _apply_joint(
     a = jnt.qpos_adr
     if jnt.type == FREE:
         # The free joint's qpos is the body pose in the world frame; the rest offset is ignored.
-        return q[..., a : a + 3], quat_to_matrix(q[..., a + 3 : a + 7])
+        return q[..., a : a + 3], quat_to_matrix_torch(q[..., a + 3 : a + 7])
     anchor = pos + _rotate(rot, anchor_local)
     if jnt.type == SLIDE:
         return pos + _rotate(rot, axis) * (q[..., a] - jnt.qpos0).unsqueeze(-1), rot
     if jnt.type == HINGE:
-        local = axis_angle_to_matrix(axis, q[..., a] - jnt.qpos0)
+        local = axis_angle_to_matrix_torch(axis, q[..., a] - jnt.qpos0)
     elif jnt.type == BALL:
-        local = quat_to_matrix(q[..., a : a + 4])
+        local = quat_to_matrix_torch(q[..., a : a + 4])
     else:
         raise ValueError(f"joint {jnt.name!r}: unsupported joint type {jnt.type}")
     rot = rot @ local
     # Rotation about the anchor, not the body origin.
     return anchor - _rotate(rot, anchor_local), rot
-
-
-def quat_to_matrix(quat: torch.Tensor) -> torch.Tensor:
-    """(..., 4) quaternions [w, x, y, z] (normalised here) -> (..., 3, 3) rotation matrices."""
-    quat = quat / quat.norm(dim=-1, keepdim=True)
-    w, x, y, z = quat.unbind(-1)
-    rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ]  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*quat.shape[:-1], 3, 3)
-
-
-def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rodrigues' formula. axis: (3,) unit vector; angle: (...) radians -> (..., 3, 3)."""
-    x, y, z = axis.unbind(-1)
-    zero = torch.zeros((), dtype=axis.dtype, device=axis.device)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero]).reshape(3, 3)  # cross-product matrix
-    s = torch.sin(angle)[..., None, None]
-    c = torch.cos(angle)[..., None, None]
-    return torch.eye(3, dtype=axis.dtype, device=axis.device) + s * k + (1 - c) * (k @ k)

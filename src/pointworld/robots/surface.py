@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from pointworld.geometry.se3 import quat_to_matrix
 from pointworld.robots.assets import VISUAL_GROUP
 
 # Box corners as (sign_x, sign_y, sign_z) bits and its 12 triangles, counter-clockwise seen from outside.
@@ -48,12 +49,6 @@ class SurfaceSample:
         return int(self.points.shape[0])
 
 
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(q, dtype=np.float64))
-    return mat.reshape(3, 3)
-
-
 def geom_triangles(model: mujoco.MjModel, geom: int) -> tuple[np.ndarray, np.ndarray]:
     """Triangles of a mesh or box geom in its body's frame: vertices (V, 3) float64, faces (F, 3) int64."""
     gtype = int(model.geom_type[geom])
@@ -68,7 +63,7 @@ def geom_triangles(model: mujoco.MjModel, geom: int) -> tuple[np.ndarray, np.nda
         faces = _BOX_FACES
     else:
         raise ValueError(f"geom {model.geom(geom).name!r}: only mesh and box geoms can be sampled, got type {gtype}")
-    rot = _quat_to_matrix(model.geom_quat[geom])
+    rot = quat_to_matrix(model.geom_quat[geom])
     return local @ rot.T + model.geom_pos[geom], faces
 
 
