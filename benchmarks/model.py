@@ -1,0 +1,188 @@
+"""World-model forward benchmark: latency, peak memory, achieved GFLOP/s, batched-K throughput.
+
+    .venv/bin/python benchmarks/model.py > model_bench.json            # CPU, tiny + small
+    .venv/bin/python benchmarks/model.py --device cuda --presets base   # on a GPU
+
+Prints one JSON object. Each (preset, scene points) case runs in a fresh subprocess so that peak memory
+is that case's own: on CPU it is the peak resident set (getrusage ru_maxrss) minus the resident set
+before the first forward (model and inputs already built), on CUDA torch.cuda.max_memory_allocated
+(model included).
+FLOPs are counted with torch.utils.flop_counter.FlopCounterMode (matmuls, attention); index gathers
+and elementwise work are not counted, so GFLOP/s is a lower bound on work done. A dense 2048^3 float32
+matmul is timed in the same run as the reference. Robot points: R per step for all T = H + 1 steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def _timed(fn, device: torch.device, repeats: int) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        _sync(device)
+        t = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append(time.perf_counter() - t)
+    return times
+
+
+def matmul_gflops(device: torch.device, n: int = 2048, repeats: int = 5) -> float:
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+    a @ b
+    return 2 * n**3 / min(_timed(lambda: a @ b, device, repeats)) / 1e9
+
+
+def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon: int):
+    """A scene cloud at 1.5 cm-ish density on a table with a gripper cloud sweeping over it."""
+    from pointworld.types import FlowClip, RobotFlows, SceneState
+
+    T = horizon + 1
+    side = 0.015 * np.sqrt(num_points)  # about one point per voxel on a square table
+    pts = np.stack([rng.uniform(-side / 2, side / 2, num_points), rng.uniform(-side / 2, side / 2, num_points),
+                    rng.normal(0, 0.01, num_points)], 1).astype(np.float32)  # fmt: skip
+    normals = np.tile(np.array([0, 0, 1], np.float32), (num_points, 1))
+    grip = rng.normal(0, 0.03, (num_robot, 3)).astype(np.float32) + np.array([-side / 3, 0, 0.1], np.float32)
+    sweep = np.linspace(0, side / 2, T, dtype=np.float32)[:, None, None] * np.array([1, 0, -0.1], np.float32)
+    robot = RobotFlows(positions=grip[None] + sweep, normals=np.tile(normals[:1], (T, num_robot, 1)),
+                       gripper_openness=np.linspace(1, 0, T, dtype=np.float32)[:, None],
+                       gripper_index=np.zeros(num_robot, np.int64))  # fmt: skip
+    scene = SceneState(points=pts, colors=rng.uniform(0, 1, (num_points, 3)).astype(np.float32), normals=normals,
+                       depth_valid=np.ones(num_points, bool))  # fmt: skip
+    return FlowClip(scene=scene, robot=robot, domain="sim", clip_id="bench")
+
+
+def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats: int, bf16: bool) -> dict:
+    """One forward case, measured in this process."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from pointworld.config import model_preset
+    from pointworld.data.collate import collate_clips
+    from pointworld.model.inference import WorldModel
+    from pointworld.model.pointworld import PointWorldModel, count_parameters
+
+    torch.manual_seed(0)
+    dev = torch.device(device)
+    cfg = model_preset(preset)
+    wm = WorldModel(PointWorldModel(cfg), device=dev, bf16=bf16)
+    batch = collate_clips([make_clip(np.random.default_rng(0), num_points, num_robot, cfg.horizon)]).to(dev)
+    # Baseline before the first forward: the allocator keeps freed pages, so a later baseline would
+    # already hold the forward's peak.
+    rss0 = _rss_bytes()
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    with FlopCounterMode(display=False) as counter:
+        wm.predict_batch(batch)
+    flops = counter.get_total_flops()
+    times = _timed(lambda: wm.predict_batch(batch), dev, repeats)
+    # The Table 2 feature computation (pointworld.data.features) is part of the forward; time it alone.
+    from pointworld.data.features import robot_features, scene_features
+
+    with torch.inference_mode():
+        feature_times = _timed(lambda: (scene_features(batch), robot_features(batch)), dev, repeats)
+    peak = torch.cuda.max_memory_allocated() if dev.type == "cuda" else resource.getrusage(
+        resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0  # fmt: skip
+    med = statistics.median(times)
+    return {
+        "preset": preset, "params": count_parameters(wm.model), "scene_points": num_points,
+        "robot_points": num_robot * (cfg.horizon + 1), "latency_ms_median": 1e3 * med,
+        "latency_ms_min": 1e3 * min(times), "features_ms_median": 1e3 * statistics.median(feature_times),
+        "peak_memory_mb": peak / 2**20, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
+    }  # fmt: skip
+
+
+def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], device: str, bf16: bool) -> list[dict]:
+    """Throughput of WorldModel.predict with K candidate robot motions for one scene."""
+    import dataclasses
+
+    from pointworld.config import model_preset
+    from pointworld.model.inference import WorldModel
+    from pointworld.model.pointworld import PointWorldModel
+
+    torch.manual_seed(0)
+    cfg = model_preset(preset)
+    clip = make_clip(np.random.default_rng(1), num_points, num_robot, cfg.horizon)
+    rows = []
+    for k in ks:
+        wm = WorldModel(PointWorldModel(cfg), device=device, bf16=bf16, max_batch=k)
+        flows = [dataclasses.replace(clip.robot, positions=clip.robot.positions + np.float32(0.002 * i))
+                 for i in range(k)]  # fmt: skip
+        wm.predict(clip.scene, flows[:1])
+        t = time.perf_counter()
+        wm.predict(clip.scene, flows)
+        dt = time.perf_counter() - t
+        rows.append({"preset": preset, "K": k, "scene_points": num_points, "seconds": dt, "candidates_per_s": k / dt})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="tiny,small")
+    ap.add_argument("--points", default="1000,3000,12000")
+    ap.add_argument("--robot-points", type=int, default=500, help="robot points per step")
+    ap.add_argument("--ks", default="1,16,64")
+    ap.add_argument("--batched-preset", default="tiny")
+    ap.add_argument("--batched-points", type=int, default=1000)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--bf16", action="store_true", help="bf16 autocast (CUDA only)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument(
+        "--threads", type=int, default=1, help="torch threads (1 by default: on a shared 2-core machine, "
+        "2 OpenMP threads oversubscribe the cores and small ops slow down ~10x)"
+    )  # fmt: skip
+    ap.add_argument("--case", help=argparse.SUPPRESS)  # internal: one case in a subprocess
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.case:
+        preset, n = args.case.split(":")
+        print(json.dumps(run_case(preset, int(n), args.robot_points, args.device, args.repeats, args.bf16)))
+        return
+    result = {
+        "device": args.device,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "matmul_2048_gflops_per_s": matmul_gflops(torch.device(args.device)),
+        "forward": [],
+    }
+    for preset in args.presets.split(","):
+        for n in args.points.split(","):
+            cmd = [sys.executable, __file__, "--case", f"{preset}:{n}", "--robot-points", str(args.robot_points),
+                   "--device", args.device, "--repeats", str(args.repeats), "--threads", str(args.threads)]  # fmt: skip
+            cmd += ["--bf16"] if args.bf16 else []
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            row = json.loads(out.strip().splitlines()[-1])
+            row["fraction_of_matmul"] = row["gflops_per_s"] / result["matmul_2048_gflops_per_s"]
+            result["forward"].append(row)
+            print(f"{preset} N={n}: {row['latency_ms_median']:.0f} ms", file=sys.stderr)
+    ks = [int(k) for k in args.ks.split(",") if k]
+    result["batched_k"] = run_batched(args.batched_preset, args.batched_points, args.robot_points, ks,
+                                      args.device, args.bf16)  # fmt: skip
+    # matmul again at the end: the machine is shared, so the reference brackets the run
+    result["matmul_2048_gflops_per_s_end"] = matmul_gflops(torch.device(args.device))
+    json.dump(result, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+
+
+if __name__ == "__main__":
+    main()

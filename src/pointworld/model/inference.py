@@ -1,0 +1,192 @@
+"""Inference API used by evaluation, planning and the viewer, and the model checkpoint format.
+
+A checkpoint is a folder with `model.safetensors` (weights and the normalisation buffers; the resolved
+config also rides in its metadata) and `config.json` (the ModelConfig). Nothing is pickled.
+
+    wm = WorldModel.from_checkpoint("runs/x/ckpt")
+    positions, log_variance = wm.predict(scene, robot_flows)        # (H, N, 3), (H, N)
+    positions, log_variance = wm.predict(scene, [flows_1, ...])     # (K, H, N, 3), (K, H, N)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pointworld.atomic import atomic_write_bytes, atomic_write_text
+from pointworld.config import ModelConfig
+from pointworld.data.collate import collate_clips
+from pointworld.model.pointworld import PointWorldModel
+from pointworld.types import FlowClip, PackedBatch, RobotFlows, SceneState
+
+WEIGHTS_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+
+
+def config_to_dict(cfg: ModelConfig) -> dict[str, Any]:
+    """JSON-ready dict of a ModelConfig (tuples become lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}
+
+
+def config_from_dict(data: dict[str, Any]) -> ModelConfig:
+    """Inverse of config_to_dict; unknown keys raise ValueError (a checkpoint from another version)."""
+    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"model config: unknown keys {unknown}")
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return ModelConfig(**kwargs)
+
+
+def save_model(model: PointWorldModel, path: str | os.PathLike) -> Path:
+    """Write model.safetensors + config.json into the folder `path` (atomically, file by file)."""
+    from safetensors.torch import save
+
+    folder = Path(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg_json = json.dumps(config_to_dict(model.cfg), indent=2)
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    atomic_write_bytes(folder / WEIGHTS_FILE, save(state, metadata={"model_config": cfg_json}))
+    atomic_write_text(folder / CONFIG_FILE, cfg_json + "\n")
+    return folder
+
+
+def _weights_file(path: Path) -> Path:
+    """model.safetensors of a folder, else the newest training checkpoint under folder/checkpoints."""
+    if not path.is_dir():
+        return path
+    if (path / WEIGHTS_FILE).is_file():
+        return path / WEIGHTS_FILE
+    steps = sorted((path / "checkpoints").glob("step_*.safetensors"))
+    return steps[-1] if steps else path / WEIGHTS_FILE
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> PointWorldModel:
+    """Read a checkpoint into an eval-mode PointWorldModel.
+
+    Accepts a folder written by save_model (or its model.safetensors), and the training checkpoints
+    of pointworld.train (metadata key 'pointworld' with the model spec, tensors under 'model/').
+    """
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    weights = _weights_file(Path(path))
+    if not weights.is_file():
+        raise FileNotFoundError(f"checkpoint: no {WEIGHTS_FILE} (or checkpoints/step_*.safetensors) at {path}")
+    with safe_open(str(weights), framework="pt") as f:
+        meta = f.metadata() or {}
+    prefix = ""
+    config_path = weights.parent / CONFIG_FILE
+    if "model_config" in meta:
+        cfg_data = json.loads(meta["model_config"])
+    elif "pointworld" in meta:  # a training checkpoint
+        spec = json.loads(meta["pointworld"]).get("model") or {}
+        if spec.get("name") != "pointworld":
+            raise ValueError(f"checkpoint: {weights} holds a {spec.get('name')!r} model, not a PointWorld model")
+        cfg_data, prefix = spec["config"], "model/"
+    elif config_path.is_file():
+        cfg_data = json.loads(config_path.read_text())
+    else:
+        raise ValueError(f"checkpoint: {weights} has no config in its metadata and no {CONFIG_FILE} beside it")
+    model = PointWorldModel(config_from_dict(cfg_data))
+    state = {k[len(prefix) :]: v for k, v in load_file(str(weights), device="cpu").items() if k.startswith(prefix)}
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ValueError(
+            f"checkpoint: weights do not match the config (missing {missing[:5]}, unexpected {unexpected[:5]})"
+        )
+    return model.to(device).eval()
+
+
+def pick_device(device: str | torch.device | None = None) -> torch.device:
+    """The requested device, or CUDA when available, else CPU."""
+    if device is not None:
+        return torch.device(device)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+class WorldModel:
+    """A trained PointWorld model ready to roll out scenes (eval mode, no gradients)."""
+
+    def __init__(self, model: PointWorldModel, device: str | torch.device | None = None, bf16: bool = False,
+                 max_batch: int = 16) -> None:  # fmt: skip
+        self.device = pick_device(device)
+        self.model = model.to(self.device).eval()
+        # bf16 autocast only where it pays (GPU); on CPU it is slower and less exact.
+        self.bf16 = bool(bf16) and self.device.type == "cuda"
+        if max_batch < 1:
+            raise ValueError(f"max_batch: expected >= 1, got {max_batch}")
+        self.max_batch = max_batch
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
+                        bf16: bool = False) -> WorldModel:  # fmt: skip
+        return cls(load_model(path), device=device, bf16=bf16)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return save_model(self.model, path)
+
+    @property
+    def cfg(self) -> ModelConfig:
+        return self.model.cfg
+
+    @property
+    def horizon(self) -> int:
+        return self.cfg.horizon
+
+    def predict_batch(self, batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forward a packed batch: positions (H, sum N, 3) and log_variance (H, sum N), float32."""
+        batch = batch.to(self.device)
+        autocast = torch.autocast("cuda", dtype=torch.bfloat16) if self.bf16 else nullcontext()
+        with torch.inference_mode(), autocast:
+            positions, log_variance = self.model(batch)
+        return positions.float(), log_variance.float()
+
+    def predict(
+        self, scene: SceneState, robot_flows: RobotFlows | Sequence[RobotFlows]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Roll one scene forward under one or K robot motions.
+
+        scene: SceneState (scene.features filled when the model uses a 2D encoder); robot_flows: one
+        RobotFlows with T = H + 1 frames, or a sequence of K of them. Returns float32 numpy arrays
+        positions (H, N, 3) and log_variance (H, N), or (K, H, N, 3) and (K, H, N).
+        """
+        single = isinstance(robot_flows, RobotFlows)
+        flows = [robot_flows] if single else list(robot_flows)
+        if not flows:
+            raise ValueError("robot_flows: no candidate motions given")
+        T = self.horizon + 1
+        for k, f in enumerate(flows):
+            if not isinstance(f, RobotFlows):
+                raise ValueError(f"robot_flows[{k}]: expected RobotFlows, got {type(f).__name__}")
+            if f.num_frames != T:
+                raise ValueError(f"robot_flows[{k}]: expected T = horizon + 1 = {T} frames, got {f.num_frames}")
+        if self.model.image_dim and (scene.features is None or scene.features.shape[1] != self.model.image_dim):
+            raise ValueError(
+                f"scene.features: encoder {self.cfg.encoder!r} needs (N, {self.model.image_dim}) 2D features; "
+                "fill them with pointworld.model.encoders.fill_scene_features"
+            )
+        if self.model.image_dim == 0 and scene.features is not None:
+            scene = dataclasses.replace(scene, features=None)
+        n = scene.num_points
+        out_pos, out_var = [], []
+        for start in range(0, len(flows), self.max_batch):
+            group = flows[start : start + self.max_batch]
+            clips = [FlowClip(scene=scene, robot=f, domain="real") for f in group]
+            positions, log_variance = self.predict_batch(collate_clips(clips))
+            k = len(group)
+            out_pos.append(positions.view(self.horizon, k, n, 3).transpose(0, 1).cpu())  # (k, H, N, 3)
+            out_var.append(log_variance.view(self.horizon, k, n).transpose(0, 1).cpu())  # (k, H, N)
+        positions = torch.cat(out_pos).numpy()
+        log_variance = torch.cat(out_var).numpy()
+        if single:
+            return positions[0], log_variance[0]
+        return positions, log_variance

@@ -1,0 +1,207 @@
+"""The PointWorld predictor: one PTv3 pass over scene + robot points, a per-point head for H steps.
+
+Scene points (Table 2 features, optionally fused with frozen 2D-encoder features as in A.7) and the
+robot points of all T = H + 1 steps form ONE cloud per clip; each robot point of each step is its own
+point at its own position. The backbone's grid coordinates are the positions divided by the grid size
+(1.5 cm), relative to each clip's minimum corner. A shared MLP head on every scene point emits H
+displacements (3 each) and H log-variances; predicted positions are x0 + displacement.
+
+Inputs are normalised by per-channel dataset statistics held in buffers (so they travel with the
+weights in the checkpoint); `fit_normalization` estimates them from batches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import torch
+from torch import nn
+
+from pointworld.config import ModelConfig
+from pointworld.model.encoders import ENCODER_DIMS
+from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
+from pointworld.types import PackedBatch
+
+ROBOT_FEATURE_DIM = 17  # position 3, colour 3, normal 3, openness 1, velocity 3, acceleration 3, t/(T-1) 1
+
+
+def scene_feature_dim(num_frames: int) -> int:
+    """Table 2 scene features: position 3, colour 3, normal 3, openness sequence T, distances T."""
+    return 9 + 2 * num_frames
+
+
+def _features(batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    # Imported here so the model module loads even while the data package is being written.
+    from pointworld.data.features import robot_features, scene_features
+
+    return scene_features(batch), robot_features(batch)
+
+
+def validate_batch(batch: PackedBatch, horizon: int) -> None:
+    """Raise ValueError naming the field when a batch cannot go through the model."""
+    T = horizon + 1
+    n = batch.scene_points.shape[0]
+    if batch.scene_points.ndim != 2 or batch.scene_points.shape[1] != 3:
+        raise ValueError(f"scene_points: expected shape (sum N, 3), got {tuple(batch.scene_points.shape)}")
+    if n == 0:
+        raise ValueError("scene_points: no scene points in the batch")
+    so, ro = batch.scene_offsets, batch.robot_offsets
+    if so.ndim != 1 or so.numel() < 2 or int(so[0]) != 0 or int(so[-1]) != n:
+        raise ValueError(f"scene_offsets: expected (B + 1,) from 0 to {n}, got {so.tolist()}")
+    counts = so[1:] - so[:-1]
+    if bool((counts <= 0).any()):
+        empty = torch.nonzero(counts <= 0).flatten().tolist()
+        raise ValueError(f"scene_offsets: clips {empty} have no scene points")
+    if batch.robot_positions.ndim != 3 or batch.robot_positions.shape[2] != 3:
+        raise ValueError(f"robot_positions: expected (T, sum R, 3), got {tuple(batch.robot_positions.shape)}")
+    if batch.robot_positions.shape[0] != T:
+        raise ValueError(
+            f"robot_positions: expected T = horizon + 1 = {T} robot steps, got {batch.robot_positions.shape[0]}"
+        )
+    r = batch.robot_positions.shape[1]
+    if ro.numel() != so.numel() or int(ro[0]) != 0 or int(ro[-1]) != r:
+        raise ValueError(f"robot_offsets: expected (B + 1,) = {so.numel()} offsets from 0 to {r}, got {ro.tolist()}")
+    if tuple(batch.robot_normals.shape) != tuple(batch.robot_positions.shape):
+        raise ValueError(f"robot_normals: expected {tuple(batch.robot_positions.shape)}, got "
+                         f"{tuple(batch.robot_normals.shape)}")  # fmt: skip
+    if tuple(batch.robot_openness.shape) != (T, r):
+        raise ValueError(f"robot_openness: expected ({T}, {r}), got {tuple(batch.robot_openness.shape)}")
+    if tuple(batch.gripper_openness.shape) != (so.numel() - 1, T):
+        raise ValueError(
+            f"gripper_openness: expected ({so.numel() - 1}, {T}), got {tuple(batch.gripper_openness.shape)}"
+        )
+    for name in ("scene_points", "scene_colors", "scene_normals", "robot_positions", "robot_normals"):
+        value = getattr(batch, name)
+        if not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{name}: contains NaN or inf values")
+
+
+class PointWorldModel(nn.Module):
+    """forward(batch: PackedBatch) -> positions (H, sum N, 3), log_variance (H, sum N)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        if cfg.encoder not in ENCODER_DIMS:
+            raise ValueError(f"encoder: expected one of {sorted(ENCODER_DIMS)}, got {cfg.encoder!r}")
+        if cfg.horizon < 1:
+            raise ValueError(f"horizon: expected >= 1, got {cfg.horizon}")
+        self.cfg = cfg
+        T, c0 = cfg.horizon + 1, cfg.enc_channels[0]
+        ds = scene_feature_dim(T)
+        self.register_buffer("scene_mean", torch.zeros(ds))
+        self.register_buffer("scene_std", torch.ones(ds))
+        self.register_buffer("robot_mean", torch.zeros(ROBOT_FEATURE_DIM))
+        self.register_buffer("robot_std", torch.ones(ROBOT_FEATURE_DIM))
+        self.register_buffer("displacement_scale", torch.ones(()))
+        self.scene_embed = nn.Linear(ds, c0)
+        self.scene_norm = nn.LayerNorm(c0)
+        self.image_dim = ENCODER_DIMS[cfg.encoder]
+        if self.image_dim:
+            # A.7: LayerNorm on each projected stream, concatenate, one linear layer to the width.
+            self.image_embed = nn.Linear(self.image_dim, c0)
+            self.image_norm = nn.LayerNorm(c0)
+            self.fuse = nn.Linear(2 * c0, c0)
+        self.robot_embed = nn.Linear(ROBOT_FEATURE_DIM, c0)
+        self.robot_norm = nn.LayerNorm(c0)
+        self.backbone = PointTransformerV3(cfg)
+        c = self.backbone.out_channels
+        hidden = cfg.head_hidden or c
+        self.head = nn.Sequential(nn.Linear(c, hidden), nn.GELU(), nn.Linear(hidden, 4 * cfg.horizon))
+
+    # ------------------------------------------------------------------------------------------
+    def embed_scene(self, scene_feat: torch.Tensor, image_feat: torch.Tensor | None) -> torch.Tensor:
+        """(sum N, Ds) raw features (+ (sum N, D_img) 2D features) -> (sum N, C0) tokens."""
+        x = self.scene_norm(self.scene_embed((scene_feat - self.scene_mean) / self.scene_std))
+        if not self.image_dim:
+            return x
+        y = self.image_norm(self.image_embed(image_feat))
+        return self.fuse(torch.cat([y, x], dim=1))
+
+    def forward(self, batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.cfg
+        H = cfg.horizon
+        validate_batch(batch, H)
+        image_feat = None
+        if self.image_dim:
+            image_feat = batch.scene_features
+            if image_feat is None or tuple(image_feat.shape) != (batch.scene_points.shape[0], self.image_dim):
+                got = None if image_feat is None else tuple(image_feat.shape)
+                raise ValueError(
+                    f"scene_features: encoder {cfg.encoder!r} needs (sum N, {self.image_dim}) 2D features, got "
+                    f"{got}; fill them with pointworld.model.encoders.fill_scene_features"
+                )
+        scene_feat, robot_feat = _features(batch)
+        T, r = batch.robot_positions.shape[:2]
+        n = batch.scene_points.shape[0]
+        scene_tok = self.embed_scene(scene_feat, image_feat)
+        robot_tok = self.robot_norm(self.robot_embed((robot_feat - self.robot_mean) / self.robot_std))
+        tokens = torch.cat([scene_tok, robot_tok.reshape(T * r, -1)])  # (N + T R, C0)
+
+        level = self.input_level(batch)
+        feat = self.backbone(tokens, level)[:n]  # scene points only
+        out = self.head(feat).view(n, H, 4)
+        displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
+        log_variance = out[..., 3].T.contiguous()  # (H, N)
+        return batch.scene_points[None] + displacement, log_variance
+
+    def input_level(self, batch: PackedBatch):
+        """Serialize the joint cloud: scene points, then robot points of steps 0..T-1 (flattened)."""
+        cfg = self.cfg
+        T, r = batch.robot_positions.shape[:2]
+        num_clips = batch.batch_size
+        positions = torch.cat([batch.scene_points, batch.robot_positions.reshape(T * r, 3)])  # (M, 3)
+        clip = torch.cat([batch.scene_batch_index(), batch.robot_batch_index().repeat(T)])  # (M,)
+        low = positions.new_full((num_clips, 3), float("inf"))
+        low = low.scatter_reduce(0, clip[:, None].expand(-1, 3), positions, "amin")
+        grid = torch.floor((positions - low[clip]) / cfg.grid_size).long()
+        # Points sharing a voxel are ordered by what they are (scene, or robot at step t), then by
+        # where exactly they are: both are properties of the point, not of its index.
+        kind = torch.cat([positions.new_zeros(batch.scene_points.shape[0], dtype=torch.int64),
+                          torch.arange(1, T + 1, device=positions.device).repeat_interleave(r)])  # fmt: skip
+        within = (positions.double() - low[clip].double()) @ torch.tensor(
+            [1.0, 1.6180339887, 2.7182818284], dtype=torch.float64, device=positions.device
+        )
+        return full_resolution_level(grid, clip, num_clips, cfg.orders, cfg.serialization_depth, (kind, within))
+
+    # ------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def fit_normalization(self, batches: Iterable[PackedBatch]) -> dict[str, int]:
+        """Set the input mean/std buffers (and the displacement scale) from dataset batches.
+
+        Channels with (near) zero spread keep std 1, so a constant channel is only centred. The
+        displacement scale is the RMS of visible ground-truth displacements (if batches carry them).
+        Returns counts of the points used.
+        """
+        sums: dict[str, list[torch.Tensor]] = {"scene": [], "robot": []}
+        disp_sq, disp_n = torch.zeros((), dtype=torch.float64), 0
+        for batch in batches:
+            validate_batch(batch, self.cfg.horizon)
+            scene_feat, robot_feat = _features(batch)
+            for key, f in (("scene", scene_feat), ("robot", robot_feat.reshape(-1, robot_feat.shape[-1]))):
+                f = f.double()
+                sums[key].append(torch.stack([f.new_tensor(float(f.shape[0])).expand(f.shape[1]),
+                                              f.sum(0), (f * f).sum(0)]))  # fmt: skip
+            if batch.future_positions is not None:
+                d = batch.future_positions - batch.scene_points[None]  # (H, N, 3)
+                vis = batch.visibility
+                if vis is None:
+                    vis = torch.ones(d.shape[:2], dtype=torch.bool, device=d.device)
+                disp_sq += (d.double() ** 2).sum(-1)[vis].sum().cpu()
+                disp_n += int(vis.sum()) * 3
+        if not sums["scene"]:
+            raise ValueError("fit_normalization: no batches given")
+        for key in ("scene", "robot"):
+            count, total, total_sq = torch.stack(sums[key]).sum(0)
+            mean = total / count
+            std = (total_sq / count - mean * mean).clamp_min(0).sqrt()
+            std = torch.where(std > 1e-6, std, torch.ones_like(std))
+            getattr(self, f"{key}_mean").copy_(mean.float())
+            getattr(self, f"{key}_std").copy_(std.float())
+        if disp_n:
+            self.displacement_scale.fill_(max(float((disp_sq / disp_n).sqrt()), 1e-4))
+        return {"scene_points": int(torch.stack(sums["scene"]).sum(0)[0, 0]),
+                "robot_points": int(torch.stack(sums["robot"]).sum(0)[0, 0])}  # fmt: skip
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

@@ -1,0 +1,60 @@
+"""Grid pooling / unpooling of the PTv3 backbone on hand-checkable clouds."""
+
+from __future__ import annotations
+
+import torch
+
+from pointworld.config import ModelConfig
+from pointworld.model.ptv3 import GridPooling, GridUnpooling, PointTransformerV3, full_resolution_level, pool_level
+from pointworld.model.serialization import z_order_encode
+
+
+def level_of(grid: torch.Tensor, batch: torch.Tensor, num_clips: int):
+    return full_resolution_level(grid, batch, num_clips, ("z", "hilbert"), depth=8)
+
+
+def test_pooling_merges_each_aligned_2x2x2_cell_per_clip():
+    torch.manual_seed(0)
+    grid = torch.randint(0, 8, (300, 3))
+    batch = torch.randint(0, 2, (300,))
+    fine = level_of(grid, batch, 2)
+    coarse = pool_level(fine, 2)
+    # one coarse point per distinct (clip, cell), and every fine point's parent is its own cell
+    cells = {(int(b), *map(int, g)) for b, g in zip(batch, grid >> 1)}
+    assert coarse.num_points == len(cells)
+    assert torch.equal(coarse.grid[coarse.parent], grid >> 1)
+    assert torch.equal(coarse.batch[coarse.parent], batch)
+    # coarse codes are the fine codes shifted by one level: for z-order, the code of the coarse grid
+    assert torch.equal(coarse.codes[0] & ((1 << 21) - 1), z_order_encode(coarse.grid, depth=7))
+    assert coarse.depth == 7
+    assert torch.equal(coarse.order[1][coarse.inverse[1]], torch.arange(coarse.num_points))
+
+
+def test_grid_pooling_takes_the_max_and_unpooling_broadcasts_back():
+    torch.manual_seed(1)
+    grid = torch.tensor([[0, 0, 0], [1, 1, 1], [2, 0, 0], [3, 1, 0]])  # two cells: {0, 1} and {2, 3}
+    batch = torch.zeros(4, dtype=torch.int64)
+    fine = level_of(grid, batch, 1)
+    pool = GridPooling(3, 4, stride=2, reduce="max")
+    x = torch.randn(4, 3)
+    out, coarse = pool(x, fine)
+    proj = pool.proj(x)
+    expected = torch.stack([torch.maximum(proj[0], proj[1]), torch.maximum(proj[2], proj[3])])
+    order = coarse.parent[[0, 2]]  # coarse index of each cell
+    torch.testing.assert_close(out[order], torch.nn.functional.gelu(pool.norm(expected)))
+    unpool = GridUnpooling(4, 3, 5)
+    up = unpool(out, x, coarse)
+    assert up.shape == (4, 5)
+    # points of one cell differ only through their own skip features
+    skip = torch.nn.functional.gelu(unpool.norm_skip(unpool.proj_skip(x)))
+    torch.testing.assert_close(up[0] - skip[0], up[1] - skip[1])
+
+
+def test_backbone_keeps_points_and_width():
+    cfg = ModelConfig(enc_depths=(1, 1, 1), enc_channels=(8, 16, 16), enc_heads=(2, 2, 2), enc_strides=(1, 2, 4),
+                      enc_patch_size=(16, 16, 16), dec_depths=(1, 1), dec_channels=(8, 16), dec_heads=(2, 2),
+                      dec_patch_size=(16, 16), drop_path=0.0)  # fmt: skip
+    net = PointTransformerV3(cfg).eval()
+    grid = torch.randint(0, 30, (200, 3))
+    out = net(torch.randn(200, 8), level_of(grid, torch.zeros(200, dtype=torch.int64), 1))
+    assert out.shape == (200, 8) and torch.isfinite(out).all()

@@ -1,0 +1,66 @@
+"""Pure-PyTorch submanifold conv against a dense conv3d, and its shared-voxel rule."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from pointworld.model.sparse_conv import SubMConv3d, build_neighbours
+
+
+def dense_weight(conv: SubMConv3d) -> torch.Tensor:
+    # (27, C_in, C_out) in (dx, dy, dz) order -> conv3d's (C_out, C_in, 3, 3, 3)
+    return conv.weight.detach().permute(2, 1, 0).reshape(conv.out_channels, conv.in_channels, 3, 3, 3)
+
+
+def test_sparse_conv_equals_dense_conv3d_at_occupied_voxels():
+    torch.manual_seed(0)
+    side, c_in, c_out = 6, 4, 5
+    conv = SubMConv3d(c_in, c_out)
+    grids, batches, feats, expected = [], [], [], []
+    for b in range(2):  # two clips in one packed cloud: they must not see each other
+        occupied = torch.rand(side, side, side) < 0.4
+        grid = torch.nonzero(occupied)  # (M, 3)
+        x = torch.randn(grid.shape[0], c_in)
+        dense = torch.zeros(1, c_in, side, side, side)
+        dense[0, :, grid[:, 0], grid[:, 1], grid[:, 2]] = x.T
+        y = F.conv3d(dense, dense_weight(conv), conv.bias.detach(), padding=1)[0]  # (C_out, s, s, s)
+        grids.append(grid)
+        batches.append(torch.full((grid.shape[0],), b))
+        feats.append(x)
+        expected.append(y[:, grid[:, 0], grid[:, 1], grid[:, 2]].T)
+    grid, batch, x = torch.cat(grids), torch.cat(batches), torch.cat(feats)
+    perm = torch.randperm(grid.shape[0])  # input order must not matter
+    out = conv(x[perm], build_neighbours(grid[perm], batch[perm]))
+    torch.testing.assert_close(out, torch.cat(expected)[perm], rtol=1e-5, atol=1e-5)
+
+
+def test_shared_voxel_points_keep_their_own_centre_term():
+    torch.manual_seed(1)
+    conv = SubMConv3d(3, 2)
+    grid = torch.tensor([[1, 1, 1], [1, 1, 1], [2, 1, 1]])  # two points share voxel A, B is its +x neighbour
+    batch = torch.zeros(3, dtype=torch.int64)
+    x = torch.randn(3, 3)
+    out = conv(x, build_neighbours(grid, batch))
+    W, b = conv.weight.detach(), conv.bias.detach()
+    plus_x, minus_x, centre = 22, 4, 13  # offsets (1,0,0), (-1,0,0), (0,0,0) in itertools.product order
+    mean_a = (x[0] + x[1]) / 2
+    torch.testing.assert_close(out[0], x[0] @ W[centre] + x[2] @ W[plus_x] + b)
+    torch.testing.assert_close(out[1], x[1] @ W[centre] + x[2] @ W[plus_x] + b)
+    torch.testing.assert_close(out[2], x[2] @ W[centre] + mean_a @ W[minus_x] + b)
+
+
+def test_sparse_conv_gradients_match_dense():
+    torch.manual_seed(2)
+    side = 4
+    grid = torch.nonzero(torch.rand(side, side, side) < 0.5)
+    x = torch.randn(grid.shape[0], 3, requires_grad=True)
+    conv = SubMConv3d(3, 3)
+    conv(x, build_neighbours(grid, torch.zeros(len(grid), dtype=torch.int64))).square().sum().backward()
+    xd = x.detach().clone().requires_grad_(True)
+    # scatter the points into a dense volume differentiably: flat voxel index x * 16 + y * 4 + z
+    vol = torch.zeros(side * side * side, 3).index_add(0, grid[:, 0] * 16 + grid[:, 1] * 4 + grid[:, 2], xd)
+    vol = vol.T.reshape(1, 3, side, side, side)
+    y = F.conv3d(vol, dense_weight(conv), conv.bias.detach(), padding=1)[0][:, grid[:, 0], grid[:, 1], grid[:, 2]]
+    y.square().sum().backward()
+    torch.testing.assert_close(x.grad, xd.grad, rtol=1e-4, atol=1e-5)
