@@ -1,0 +1,55 @@
+"""`pointworld sim generate` and `pointworld sim preview`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pointworld.reporting import emit
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sim", help="simulated interaction clips with exact ground-truth point flows (MuJoCo)")
+    sim = p.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
+    sim.required = True
+
+    g = sim.add_parser("generate", help="generate N accepted clips into shards (parallel, resumable)")
+    g.add_argument("--out", required=True, type=Path, help="shard folder (resumed if it holds a manifest)")
+    g.add_argument("--num-clips", type=int, required=True, help="number of accepted clips the folder should hold")
+    g.add_argument("--seed", type=int, default=0, help="run seed; clip i depends only on (seed, i)")
+    g.add_argument("--workers", type=int, default=1, help="worker processes (0 = run in this process)")
+    g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    g.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    g.set_defaults(func=_generate)
+
+    v = sim.add_parser("preview", help="picture of a generated clip: RGB views, fused cloud, first/last GT flow")
+    v.add_argument("--data", required=True, type=Path, help="shard folder")
+    v.add_argument("--clip", default=None, help="clip id (default: the first clip)")
+    v.add_argument("--out", required=True, type=Path, help="output PNG")
+    v.add_argument("--video", action="store_true", help="also write an animated GIF beside the PNG")
+    v.add_argument("--json", action="store_true", help="print what was written as JSON")
+    v.set_defaults(func=_preview)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from pointworld.sim.generate import generate
+
+    manifest = generate(args.out, args.num_clips, seed=args.seed, workers=args.workers,
+                        progress=not args.no_progress)
+    summary = dict(out=str(args.out), num_shards=manifest["num_shards"], total_bytes=manifest["total_bytes"],
+                   **manifest["summary"])
+    emit(summary, args.json)
+    return 0
+
+
+def _preview(args: argparse.Namespace) -> int:
+    from pointworld.sim.preview import find_clip, write_preview, write_video
+
+    if args.out.suffix.lower() != ".png":
+        raise ValueError(f"--out: expected a .png file, got {args.out}")
+    clip = find_clip(args.data, args.clip)
+    written = [str(write_preview(clip, args.out))]
+    if args.video:
+        written.append(str(write_video(clip, args.out.with_suffix(".gif"))))
+    emit(dict(clip_id=clip.clip_id, category=clip.metadata.get("category"), written=written), args.json)
+    return 0
