@@ -13,6 +13,11 @@ import sys
 # Modules with a `register(subparsers)` function, in the order their commands appear in --help.
 COMMAND_MODULES: tuple[str, ...] = (
     "pointworld.demo",
+    "pointworld.data.commands",
+    "pointworld.sim.commands",
+    "pointworld.model.commands",
+    "pointworld.train.commands",
+    "pointworld.eval.commands",
 )
 
 
@@ -28,9 +33,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_name(argv: list[str]) -> str:
+    """'data info' for `pointworld data info DIR --json`: the leading words before any option."""
+    words = []
+    for token in argv[:2]:
+        if token.startswith("-"):
+            break
+        words.append(token)
+    return " ".join(words)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command = _command_name(argv) or args.command
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:

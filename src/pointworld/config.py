@@ -49,3 +49,221 @@ class PreprocessConfig:
     """Probability of per-point RGB noise."""
     color_jitter_std: float = 0.02
     """Standard deviation of per-point RGB noise (fraction of full range)."""
+    num_cameras: int | None = None
+    """Camera subsampling: with a generator, fuse this many randomly chosen views (None = all views)."""
+
+
+# ----------------------------------------------------------------------------------------------
+# training and evaluation (walkthrough chapter 6, supplementary A.7 Tables 3/5, A.8)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The weighted, uncertainty-regularised Huber objective (A.7 form: w·ρ·e^{-s} + w·s)."""
+
+    huber_delta: float = 5.0
+    """Huber threshold δ, in units of `residual_scale` (Table 3: δ = 5.0)."""
+    residual_scale: float = 0.01
+    """Metres per normalised unit: residuals are divided by this before the Huber (0.01 → quadratic below 5 cm)."""
+    move_tau: float = 0.01
+    """Movement threshold τ of m = σ(κ(δ − τ)), metres of GT displacement from the t = 0 position."""
+    move_kappa: float = 100.0
+    """Movement sharpness κ, 1/metres."""
+    log_var_min: float = -8.0
+    """Lower clamp on predicted log-variance s (keeps e^{-s} bounded)."""
+    log_var_max: float = 8.0
+    """Upper clamp on predicted log-variance s."""
+    sim_log_var: float = 0.0
+    """Fixed log-variance for simulation clips when the batch has no real clips (0 = σ of one residual_scale)."""
+    sim_supervise_all: bool = True
+    """A.7: on simulation clips all scene points contribute (visibility ignored; depth validity still applies)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and bookkeeping of `pointworld train` (defaults follow Tables 3 and 5 where they apply)."""
+
+    model: str = "pointworld"
+    """World model to train: 'pointworld' (PTv3 predictor, uses `preset`) or 'gbnd' (graph baseline)."""
+    preset: str = "tiny"
+    """Model preset name for 'pointworld' (MODEL_PRESETS key)."""
+    steps: int = 1000
+    """Total optimiser steps."""
+    batch_size: int = 4
+    """Global batch size in clips (split evenly over processes)."""
+    lr: float = 1e-4
+    """Peak AdamW learning rate."""
+    weight_decay: float = 1e-2
+    """AdamW weight decay."""
+    betas: tuple[float, float] = (0.9, 0.999)
+    """AdamW betas."""
+    grad_clip: float = 5.0
+    """Global ℓ2 gradient-norm cap."""
+    warmup_steps: int = 50
+    """Linear warm-up steps from 0 to `lr`."""
+    min_lr_ratio: float = 0.01
+    """Cosine decay floor as a fraction of `lr`."""
+    domain_weights: tuple[float, ...] = ()
+    """Sampling weight per data source (one per --data folder); empty = equal weights."""
+    seed: int = 0
+    """Seed of model initialisation, data order and domain sampling."""
+    amp: bool = True
+    """bf16 autocast when training on a GPU (ignored on CPU)."""
+    num_workers: int = 0
+    """DataLoader worker processes per training process."""
+    log_every: int = 10
+    """Steps between CSV/TensorBoard rows."""
+    checkpoint_every: int = 100
+    """Steps between checkpoints (a final one is always written)."""
+    keep_checkpoints: int = 3
+    """How many recent checkpoints to keep on disk."""
+    eval_every: int = 0
+    """Steps between evaluations on --eval-data (0 = only at the end, when eval data is given)."""
+    eval_max_clips: int = 64
+    """Clips used by each periodic evaluation."""
+    rollout: str = "chunked"
+    """Training rollout (A.2): 'chunked' (one forward for H steps), 'teacher_forcing' or 'self_feeding'."""
+    self_feeding_warmup: int = 10_000
+    """Steps of teacher forcing before self-feeding starts (A.2: 10k)."""
+    normalization_clips: int = 64
+    """Clips a fresh run passes to the model's fit_normalization (input statistics), 0 = skip."""
+    loss: LossConfig = LossConfig()
+    """Loss settings."""
+
+
+@dataclass(frozen=True)
+class GBNDConfig:
+    """Graph-based neural dynamics baseline: k-NN particle graph over scene + robot points, message passing."""
+
+    hidden: int = 64
+    """Node/edge embedding width."""
+    rounds: int = 3
+    """Message-passing rounds."""
+    k_scene: int = 8
+    """Scene-to-scene neighbours per scene point."""
+    k_robot: int = 8
+    """Robot neighbours per scene point (over robot points of all steps)."""
+    robot_points_per_step: int = 64
+    """Robot points kept per step (evenly strided) to bound the graph size."""
+    horizon: int = 10
+    """Prediction steps H."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation protocol of A.8 (per-point, per-step ℓ2 on all / moved / static points)."""
+
+    move_threshold: float = 0.01
+    """A point is a mover if its GT displacement from t = 0 exceeds this at any valid step, metres."""
+    sim_use_all_points: bool = True
+    """On simulation clips every depth-valid point is valid (noiseless GT); real clips use visibility."""
+    gripper_follow_radius: float = 0.05
+    """gripper_follow baseline: scene points within this distance of a robot point at t = 0 move with it."""
+    expert_keep_quantile: float = 0.8
+    """Expert filter: points whose expert variance exceeds this quantile (over all points) are low-confidence."""
+    expert_voxel_size: float = 0.015
+    """Voxel size of the cached low-confidence sets, metres (the training grid, 1.5 cm)."""
+    batch_size: int = 4
+    """Clips per evaluation forward pass."""
+
+
+# ----------------------------------------------------------------------------------------------
+# world model: PTv3 backbone + PointWorld predictor (supplementary Tables 4 and 6, A.7)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """PointWorld model. Stage tuples are ordered from the finest (full resolution) stage down."""
+
+    grid_size: float = 0.015
+    """Voxel size of the backbone's grid coordinates, metres (1.5 cm)."""
+    horizon: int = 10
+    """Prediction steps H; robot flows carry T = H + 1 frames."""
+    enc_depths: tuple[int, ...] = (4, 4, 4, 8, 8, 12, 4)
+    """Transformer blocks per encoder stage."""
+    enc_channels: tuple[int, ...] = (256, 256, 256, 384, 384, 512, 768)
+    """Feature width per encoder stage."""
+    enc_heads: tuple[int, ...] = (4, 4, 4, 8, 8, 16, 24)
+    """Attention heads per encoder stage."""
+    enc_strides: tuple[int, ...] = (1, 2, 2, 2, 2, 2, 2)
+    """Grid-pooling stride entering each encoder stage (1 = no pooling; powers of 2)."""
+    enc_patch_size: tuple[int, ...] = (256, 256, 256, 256, 256, 256, 256)
+    """Serialized attention patch size per encoder stage."""
+    dec_depths: tuple[int, ...] = (2, 2, 2, 2, 2, 2)
+    """Transformer blocks per decoder stage (one fewer stage than the encoder)."""
+    dec_channels: tuple[int, ...] = (256, 256, 256, 384, 384, 512)
+    """Feature width per decoder stage."""
+    dec_heads: tuple[int, ...] = (4, 4, 4, 8, 8, 16)
+    """Attention heads per decoder stage."""
+    dec_patch_size: tuple[int, ...] = (256, 256, 256, 256, 256, 256)
+    """Serialized attention patch size per decoder stage."""
+    mlp_ratio: float = 4.0
+    """Hidden width of each block's MLP relative to its channels."""
+    qkv_bias: bool = True
+    """Bias on the attention's qkv projection."""
+    drop_path: float = 0.3
+    """Largest stochastic-depth rate (rates grow linearly over the encoder blocks, decoder mirrored)."""
+    orders: tuple[str, ...] = ("z", "z-trans", "hilbert", "hilbert-trans")
+    """Serialization orders; block i of a stage uses orders[i % len(orders)]."""
+    shuffle_orders: bool = True
+    """Shuffle the order list per stage during training (never in eval)."""
+    pool_reduce: str = "max"
+    """Grid pooling reduction of features: 'max' or 'mean'."""
+    serialization_depth: int = 16
+    """Bits per axis of the serialization codes (clouds up to 2^16 voxels wide)."""
+    head_hidden: int = 0
+    """Hidden width of the per-point output MLP; 0 = the decoder's output width."""
+    encoder: str = "none"
+    """2D scene encoder: 'none', 'efficientnet_lite0' or 'dinov3'."""
+    encoder_weights: str = ""
+    """Local weights folder of the 'dinov3' encoder (transformers format); unused by the others."""
+    encoder_image_size: tuple[int, int] = (320, 180)
+    """(width, height) images are resized to before the 2D encoder."""
+    depth_tolerance: float = 0.005
+    """A view contributes 2D features to a point only if depths agree within this, metres."""
+
+
+def _stages(depths, channels, heads, patch=256):
+    return dict(depths=tuple(depths), channels=tuple(channels), heads=tuple(heads), patch=(patch,) * len(depths))
+
+
+def _model_preset(enc: dict, dec: dict, strides: tuple[int, ...], **kw) -> ModelConfig:
+    return ModelConfig(
+        enc_depths=enc["depths"], enc_channels=enc["channels"], enc_heads=enc["heads"],
+        enc_patch_size=enc["patch"], enc_strides=strides,
+        dec_depths=dec["depths"], dec_channels=dec["channels"], dec_heads=dec["heads"],
+        dec_patch_size=dec["patch"], **kw,
+    )  # fmt: skip
+
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    # CPU-sized: trains on 2 CPU cores.
+    "tiny": _model_preset(
+        _stages((1, 1, 2, 1), (32, 64, 96, 128), (2, 4, 6, 8), 128),
+        _stages((1, 1, 1), (48, 64, 96), (2, 4, 6), 128),
+        (1, 2, 2, 2),
+        drop_path=0.0,
+    ),
+    # CPU-sized, a step up for longer runs.
+    "small": _model_preset(
+        _stages((2, 2, 2, 4, 2), (64, 96, 128, 192, 320), (4, 6, 8, 12, 20)),
+        _stages((1, 1, 1, 2), (64, 96, 128, 192), (4, 6, 8, 12)),
+        (1, 2, 2, 2, 2),
+        drop_path=0.1,
+    ),
+    # PointWorld-411M, supplementary Table 6.
+    "base": ModelConfig(),
+    # PointWorld-1B, supplementary Table 4.
+    "large": _model_preset(
+        _stages((4, 4, 8, 8, 12, 12, 4), (256, 384, 384, 512, 512, 768, 1024), (8, 12, 12, 16, 16, 24, 32)),
+        _stages((4, 4, 4, 4, 4, 4), (256, 384, 384, 512, 512, 768), (8, 12, 12, 16, 16, 24)),
+        (1, 2, 2, 2, 2, 2, 2),
+    ),
+}
+
+
+def model_preset(name: str) -> ModelConfig:
+    """The ModelConfig of a named preset; ValueError naming the choices otherwise."""
+    if name not in MODEL_PRESETS:
+        raise ValueError(f"preset: expected one of {sorted(MODEL_PRESETS)}, got {name!r}")
+    return MODEL_PRESETS[name]

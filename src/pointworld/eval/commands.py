@@ -1,0 +1,127 @@
+"""`pointworld eval`: A.8 metrics of a trained model and the baselines on a shard folder.
+
+    pointworld eval --checkpoint RUN --data DIR [--baselines zero_motion,gripper_follow,gbnd \
+        --gbnd-checkpoint GBND_RUN] [--expert-checkpoint EXPERT_RUN --filter-cache DIR] \
+        [--window W] [--num-cameras K] [--max-clips N] [--json]
+
+JSON: the model's l2, l2_moved, l2_static, *_per_step curves and num_clips at the top level, and
+`baselines: {name: same keys}`; with an expert filter each block also holds `filtered: {same keys}`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from pointworld.config import EvalConfig
+from pointworld.reporting import emit
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = EvalConfig()
+    p = sub.add_parser("eval", help="evaluate a checkpoint and baselines with the paper's metrics")
+    p.add_argument("--checkpoint", help="trained model: checkpoint file or run folder")
+    p.add_argument("--data", required=True, help="evaluation shard folder")
+    p.add_argument("--baselines", default="", help="comma list of zero_motion, gripper_follow, gbnd")
+    p.add_argument("--gbnd-checkpoint", help="trained GBND baseline (checkpoint file or run folder)")
+    p.add_argument("--expert-checkpoint", help="expert model for confidence filtering (A.8)")
+    p.add_argument("--filter-cache", help="folder of cached expert low-confidence voxel sets (built if absent)")
+    p.add_argument("--window", type=int, default=None,
+                   help="sliding-window inference: keep W steps per model call (A.2); default chunked")
+    p.add_argument("--num-cameras", default=None, help="evaluate with the first K cameras of each clip (A.3)")
+    p.add_argument("--max-clips", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--move-threshold", type=float, default=d.move_threshold)
+    p.add_argument("--gripper-radius", type=float, default=d.gripper_follow_radius)
+    p.add_argument("--device", choices=("cpu", "cuda"), default=None)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_eval)
+
+
+def _baseline_names(text: str) -> list[str]:
+    from pointworld.model.baselines import BASELINE_NAMES
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in BASELINE_NAMES]
+    if unknown:
+        raise ValueError(f"--baselines: unknown {unknown}; choose from {list(BASELINE_NAMES)}")
+    return names
+
+
+def _clips(args: argparse.Namespace):
+    from pointworld.train.commands import open_shards
+
+    count: Any = None
+    if args.num_cameras is not None:
+        count = args.num_cameras if args.num_cameras == "random" else int(args.num_cameras)
+    return iter(open_shards(args.data, train=False, seed=0, num_cameras=count, augment=False))
+
+
+def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.device):
+    from pointworld.eval.expert_filter import ExpertFilter, build_expert_filter, model_log_variance_fn
+    from pointworld.train.models import load_trained_model, resolve_checkpoint
+
+    if not args.filter_cache:
+        if args.expert_checkpoint:
+            raise ValueError("--expert-checkpoint: also give --filter-cache (where the masks are cached)")
+        return None
+    meta_path = Path(args.filter_cache) / "filter.json"
+    if meta_path.is_file():
+        cached = json.loads(meta_path.read_text())
+        wanted = str(resolve_checkpoint(args.expert_checkpoint)) if args.expert_checkpoint else cached["expert"]
+        if cached.get("expert") == wanted and cached.get("voxel_size") == cfg.expert_voxel_size:
+            return ExpertFilter(args.filter_cache)  # reuse the masks across models
+    if not args.expert_checkpoint:
+        raise ValueError(f"--filter-cache: {args.filter_cache} has no usable masks; give --expert-checkpoint")
+    expert, _ = load_trained_model(args.expert_checkpoint, device)
+    return build_expert_filter(
+        model_log_variance_fn(expert, device), _clips(args), args.filter_cache,
+        keep_quantile=cfg.expert_keep_quantile, voxel_size=cfg.expert_voxel_size,
+        expert=str(resolve_checkpoint(args.expert_checkpoint)), batch_size=cfg.batch_size,
+    )
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from pointworld.eval.runner import evaluate_models, make_strategy
+    from pointworld.model.baselines import build_parameter_free_baseline
+    from pointworld.train.models import load_trained_model
+
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size: must be at least 1, got {args.batch_size}")
+    cfg = EvalConfig(move_threshold=args.move_threshold, gripper_follow_radius=args.gripper_radius,
+                     batch_size=args.batch_size)
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    baselines = _baseline_names(args.baselines)
+    if not args.checkpoint and not baselines:
+        raise ValueError("--checkpoint: give a trained model, --baselines, or both")
+    if "gbnd" in baselines and not args.gbnd_checkpoint:
+        raise ValueError("--baselines gbnd: needs --gbnd-checkpoint (train it with `pointworld train --model gbnd`)")
+
+    models, strategies, info = {}, {}, {}
+    if args.checkpoint:
+        model, meta = load_trained_model(args.checkpoint, device)
+        models["model"], strategies["model"] = model, make_strategy(model, args.window)
+        info = {"checkpoint": str(args.checkpoint), "model": meta["model"]["name"], "train_step": meta.get("step")}
+    for name in baselines:
+        if name == "gbnd":
+            models[name], _ = load_trained_model(args.gbnd_checkpoint, device)
+        else:
+            models[name] = build_parameter_free_baseline(name, cfg.gripper_follow_radius).to(device)
+    expert_filter = _expert_filter(args, cfg, device)
+
+    results = evaluate_models(models, _clips(args), cfg, device, max_clips=args.max_clips,
+                              expert_filter=expert_filter, strategies=strategies)
+    out: dict[str, Any] = {"data": str(args.data), **info}
+    if "model" in results:
+        out.update(results.pop("model"))
+    if args.window is not None:
+        out["window"] = args.window
+    if args.num_cameras is not None:
+        out["num_cameras"] = args.num_cameras
+    out["baselines"] = results
+    emit(out, args.json)
+    return 0

@@ -1,0 +1,95 @@
+"""Evaluation metrics of supplementary A.8: per-point, per-step ℓ2 on all, moved and static points.
+
+For one clip with per-point errors e_{t,i} = ‖P̂_{t,i} − P_{t,i}‖ and valid sets V_t:
+
+    ℓ2 = (1 / |T'|) Σ_{t ∈ T'} (1 / |V_t|) Σ_{i ∈ V_t} e_{t,i}
+
+where T' are the steps with a non-empty V_t (a step with no valid point has no error to average).
+Moved and static ℓ2 restrict V_t to the clip's movers / non-movers: a point is a mover when its
+ground-truth displacement from t = 0 exceeds a small threshold at any of its valid steps. Dataset
+numbers are the mean of the per-clip numbers over the clips where they are defined ("per-sequence
+losses aggregated into dataset-level summaries"); per-step curves average each step over clips.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+SPLITS: tuple[str, ...] = ("all", "moved", "static")
+
+
+def point_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(H, N) Euclidean error per point and step; pred and gt are (H, N, 3)."""
+    if pred.shape != gt.shape or pred.ndim != 3 or pred.shape[-1] != 3:
+        raise ValueError(f"pred: expected shape {gt.shape} matching gt (H, N, 3), got {pred.shape}")
+    return np.linalg.norm(pred.astype(np.float64) - gt.astype(np.float64), axis=-1)
+
+
+def movers(gt: np.ndarray, x0: np.ndarray, valid: np.ndarray, threshold: float) -> np.ndarray:
+    """(N,) bool: GT displacement from x0 exceeds `threshold` at some valid step. gt (H, N, 3), x0 (N, 3)."""
+    displacement = np.linalg.norm(gt - x0[None], axis=-1)  # (H, N)
+    return (np.where(valid, displacement, 0.0) > threshold).any(axis=0)
+
+
+def per_step_means(errors: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H,) mean error over the valid points of each step; NaN for a step with no valid point."""
+    count = valid.sum(axis=1)
+    total = np.where(valid, errors, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def _nanmean(values: np.ndarray, axis: int | None = None) -> Any:
+    """Mean ignoring NaN; NaN (not a warning) where nothing is defined."""
+    values = np.asarray(values, dtype=np.float64)
+    finite = ~np.isnan(values)
+    count = finite.sum(axis=axis)
+    total = np.where(finite, values, 0.0).sum(axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def clip_metrics(errors: np.ndarray, valid: np.ndarray, moved: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-step curves of one clip: {'all' | 'moved' | 'static': (H,) with NaN where undefined}.
+
+    errors: (H, N) point errors; valid: (H, N) bool valid point-steps; moved: (N,) bool movers.
+    """
+    return {
+        "all": per_step_means(errors, valid),
+        "moved": per_step_means(errors, valid & moved[None]),
+        "static": per_step_means(errors, valid & ~moved[None]),
+    }
+
+
+@dataclass
+class MetricAccumulator:
+    """Collects per-clip curves and summarises them into the dataset-level JSON keys."""
+
+    curves: dict[str, list[np.ndarray]] = field(default_factory=lambda: {s: [] for s in SPLITS})
+
+    def add(self, clip: dict[str, np.ndarray]) -> None:
+        for split in SPLITS:
+            self.curves[split].append(np.asarray(clip[split], dtype=np.float64))
+
+    @property
+    def num_clips(self) -> int:
+        return len(self.curves["all"])
+
+    def summary(self) -> dict[str, Any]:
+        """{'l2', 'l2_moved', 'l2_static' (floats, NaN if undefined), their '_per_step' lists, 'num_clips',
+        'num_clips_moved' (clips with at least one mover)}."""
+        out: dict[str, Any] = {}
+        for split in SPLITS:
+            key = "l2" if split == "all" else f"l2_{split}"
+            if not self.curves[split]:
+                out[key], out[f"{key}_per_step"] = float("nan"), []
+                continue
+            stack = np.stack(self.curves[split])  # (clips, H)
+            out[key] = float(_nanmean(np.array([_nanmean(c) for c in stack])))
+            out[f"{key}_per_step"] = [float(v) for v in _nanmean(stack, axis=0)]
+        out["num_clips"] = self.num_clips
+        out["num_clips_moved"] = int(sum(not np.isnan(c).all() for c in self.curves["moved"]))
+        return out

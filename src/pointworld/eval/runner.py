@@ -1,0 +1,118 @@
+"""Evaluation runner: the same A.8 metrics for every model (trained models and baselines) on the same clips.
+
+Each model maps a PackedBatch to (positions (H, sum N, 3), log_variance (H, sum N)). An inference
+strategy per model (default: one chunked forward) implements the A.2 ablations: sliding windows of W
+steps over a chunk model, or autoregressive application of a one-step model.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from pointworld.config import EvalConfig
+from pointworld.data.collate import collate_clips
+from pointworld.eval.expert_filter import ExpertFilter
+from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
+from pointworld.train.rollout import model_horizon, sliding_window_rollout
+from pointworld.types import FlowClip, PackedBatch
+
+Strategy = Callable[[nn.Module, PackedBatch], tuple[torch.Tensor, torch.Tensor]]
+
+
+def chunked(model: nn.Module, batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    """One forward pass for all H steps."""
+    return model(batch)
+
+
+def make_strategy(model: nn.Module, window: int | None) -> Strategy:
+    """Chunked when `window` is None or covers the model's horizon, else a sliding window of `window` steps.
+
+    A one-step model (horizon 1) is always rolled out autoregressively (window 1).
+    """
+    steps = model_horizon(model)
+    if steps is None:
+        if window is not None:
+            raise ValueError("window: this model does not record its horizon; sliding windows need cfg.horizon")
+        return chunked
+    if window is None:
+        window = steps
+    if steps == 1 or window < steps:
+        return functools.partial(_sliding, window=min(window, steps), model_steps=steps)
+    return chunked
+
+
+def _sliding(model: nn.Module, batch: PackedBatch, window: int, model_steps: int):
+    if model_steps == batch.horizon and window == model_steps:
+        return model(batch)
+    return sliding_window_rollout(model, batch, window, model_steps)
+
+
+def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
+    """(H, N) bool: depth-valid points, visible at that step (simulation: all, when sim_use_all_points)."""
+    depth = clip.scene.depth_valid[None, :]
+    if clip.domain == "sim" and cfg.sim_use_all_points:
+        return np.broadcast_to(depth, clip.visibility.shape).copy()
+    return clip.visibility & depth
+
+
+def _batches(clips: Iterable[FlowClip], size: int, max_clips: int | None) -> Iterable[list[FlowClip]]:
+    chunk: list[FlowClip] = []
+    for n, clip in enumerate(clips):
+        if max_clips is not None and n >= max_clips:
+            break
+        if clip.future_positions is None:
+            raise ValueError(f"clip {clip.clip_id}: evaluation needs ground-truth future positions")
+        chunk.append(clip)
+        if len(chunk) == size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+@torch.no_grad()
+def evaluate_models(
+    models: dict[str, nn.Module],
+    clips: Iterable[FlowClip],
+    cfg: EvalConfig,
+    device: torch.device | str = "cpu",
+    max_clips: int | None = None,
+    expert_filter: ExpertFilter | None = None,
+    strategies: dict[str, Strategy] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Evaluate every model on the same clips. Returns {name: summary}, each summary holding l2, l2_moved,
+    l2_static, their *_per_step curves, num_clips, num_clips_moved and, with an expert filter, 'filtered'
+    (the same keys on expert-trusted point-steps only)."""
+    if not models:
+        raise ValueError("models: nothing to evaluate")
+    strategies = strategies or {}
+    plain = {name: MetricAccumulator() for name in models}
+    filtered = {name: MetricAccumulator() for name in models} if expert_filter is not None else None
+    for model in models.values():
+        model.eval()
+    for chunk in _batches(clips, cfg.batch_size, max_clips):
+        batch = collate_clips(chunk).to(device)
+        offsets = batch.scene_offsets.tolist()
+        valid = [valid_point_steps(c, cfg) for c in chunk]
+        moved = [movers(c.future_positions, c.scene.points, v, cfg.move_threshold) for c, v in zip(chunk, valid)]
+        trusted = [expert_filter.mask(c) for c in chunk] if expert_filter is not None else None
+        for name, model in models.items():
+            positions, _ = strategies.get(name, chunked)(model, batch)
+            positions = positions.float().cpu().numpy()
+            for b, clip in enumerate(chunk):
+                errors = point_errors(positions[:, offsets[b] : offsets[b + 1]], clip.future_positions)
+                plain[name].add(clip_metrics(errors, valid[b], moved[b]))
+                if filtered is not None:
+                    filtered[name].add(clip_metrics(errors, valid[b] & trusted[b], moved[b]))
+    out = {}
+    for name in models:
+        out[name] = plain[name].summary()
+        if filtered is not None:
+            out[name]["filtered"] = filtered[name].summary()
+    return out

@@ -1,0 +1,132 @@
+"""`pointworld train`: train a world model (PointWorld or the GBND baseline) on shard folders.
+
+    pointworld train --preset tiny --data SIM_DIR [REAL_DIR ...] [--domain-weights 0.5 0.5] \
+        [--eval-data DIR] --out RUN [--steps N] [--batch-size B] [--model gbnd] ...
+
+Multi-process: `torchrun --nproc-per-node P -m pointworld.cli train ...` (gloo on CPU, NCCL on GPU;
+multi-node through torchrun's own flags). Rerunning the same command resumes from RUN's newest checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from pointworld.config import GBNDConfig, PreprocessConfig, TrainConfig
+from pointworld.reporting import emit
+from pointworld.train.models import MODEL_NAMES
+from pointworld.train.rollout import ROLLOUTS
+
+
+def _camera_count(value: str) -> int | str:
+    if value == "random":
+        return value
+    try:
+        count = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'random', got {value!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'random', got {value!r}")
+    return count
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = TrainConfig()
+    p = sub.add_parser("train", help="train a world model on shard folders (resumes automatically)")
+    p.add_argument("--data", nargs="+", required=True, help="training shard folder(s), one source each")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, logs, final model)")
+    p.add_argument("--eval-data", help="shard folder evaluated periodically and at the end")
+    p.add_argument("--model", choices=MODEL_NAMES, default=d.model)
+    p.add_argument("--preset", default=d.preset, help="PointWorld model preset (tiny, small, base, large)")
+    p.add_argument("--steps", type=int, default=d.steps)
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="global batch size (all processes)")
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
+    p.add_argument("--domain-weights", type=float, nargs="+", default=None,
+                   help="sampling weight per --data folder (mixed-domain sampling)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--workers", type=int, default=d.num_workers, help="DataLoader workers per process")
+    p.add_argument("--log-every", type=int, default=d.log_every)
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    p.add_argument("--keep-checkpoints", type=int, default=d.keep_checkpoints)
+    p.add_argument("--eval-every", type=int, default=d.eval_every)
+    p.add_argument("--eval-max-clips", type=int, default=d.eval_max_clips)
+    g = GBNDConfig()
+    p.add_argument("--gbnd-hidden", type=int, default=g.hidden, help="GBND baseline: embedding width")
+    p.add_argument("--gbnd-rounds", type=int, default=g.rounds, help="GBND baseline: message-passing rounds")
+    p.add_argument("--rollout", choices=ROLLOUTS, default=d.rollout, help="A.2 training rollout")
+    p.add_argument("--self-feeding-warmup", type=int, default=d.self_feeding_warmup)
+    p.add_argument("--num-cameras", type=_camera_count, default=None,
+                   help="fuse this many cameras per clip, or 'random' (A.3); default all")
+    p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
+    p.add_argument("--no-amp", action="store_true", help="disable bf16 autocast on GPU")
+    p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=run_train)
+
+
+def _config(args: argparse.Namespace) -> TrainConfig:
+    for name in ("steps", "batch_size", "log_every", "checkpoint_every", "keep_checkpoints"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be at least 1, got {getattr(args, name)}")
+    if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
+        raise ValueError(f"--domain-weights: need one weight per --data folder ({len(args.data)})")
+    return TrainConfig(
+        model=args.model, preset=args.preset, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+        weight_decay=args.weight_decay, grad_clip=args.grad_clip, warmup_steps=args.warmup_steps,
+        domain_weights=tuple(args.domain_weights or ()), seed=args.seed, amp=not args.no_amp,
+        num_workers=args.workers, log_every=args.log_every, checkpoint_every=args.checkpoint_every,
+        keep_checkpoints=args.keep_checkpoints, eval_every=args.eval_every, eval_max_clips=args.eval_max_clips,
+        rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
+    )
+
+
+def open_shards(folder: str, *, train: bool, seed: int, num_cameras: int | str | None, augment: bool = True):
+    """A ShardDataset over `folder`: shuffled + augmented for training, fixed order and no augmentation else."""
+    from pointworld.data.dataset import ShardDataset
+    from pointworld.train.data import CameraCountTransform
+
+    if not Path(folder).is_dir():
+        raise FileNotFoundError(f"--data: no such folder {folder}")
+    cfg = PreprocessConfig()
+    transform = "flow" if num_cameras is None else CameraCountTransform(cfg, num_cameras)
+    return ShardDataset(folder, cfg, transform=transform, augment=train and augment, shuffle=train, seed=seed,
+                        drop_last=train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from pointworld.train.distributed import init_distributed
+    from pointworld.train.trainer import Trainer
+
+    cfg = _config(args)
+    info = init_distributed(args.device)  # before the datasets, so they see their rank
+    sources = [
+        open_shards(d, train=True, seed=cfg.seed + i, num_cameras=args.num_cameras, augment=not args.no_augment)
+        for i, d in enumerate(args.data)
+    ]
+    horizon = sources[0].index.read(0).num_frames - 1
+    eval_clips = None
+    if args.eval_data:
+        open_shards(args.eval_data, train=False, seed=0, num_cameras=args.num_cameras)  # fail early if missing
+
+        def eval_clips():
+            return iter(open_shards(args.eval_data, train=False, seed=0, num_cameras=args.num_cameras,
+                                    augment=False))
+
+    model_cfg = None
+    if cfg.model == "gbnd":
+        if args.gbnd_hidden < 1 or args.gbnd_rounds < 1:
+            raise ValueError("--gbnd-hidden/--gbnd-rounds: must be at least 1")
+        model_cfg = GBNDConfig(hidden=args.gbnd_hidden, rounds=args.gbnd_rounds,
+                               horizon=horizon if cfg.rollout == "chunked" else 1)
+    trainer = Trainer(cfg, args.out, sources, eval_clips=eval_clips, model_cfg=model_cfg, horizon=horizon,
+                      progress=not args.no_progress, dist_info=info)
+    summary = trainer.run()
+    if info.is_main:
+        summary["train_config"] = dataclasses.asdict(cfg)
+        emit(summary, args.json)
+    return 0

@@ -1,0 +1,180 @@
+"""Training data streams: endless per-source clip streams with a resumable position, mixed by weight.
+
+A source is any iterable of FlowClips whose order depends only on its seed and epoch (`set_epoch(e)`,
+as ShardDataset and ClipListDataset do) and that yields this process's share under DDP. A stream's
+position is (epoch, clips consumed in that epoch); resuming re-opens the epoch and skips that many clips,
+which reproduces the exact sequence for any such source, whatever its internals (workers included).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Sequence
+from typing import Any
+
+import numpy as np
+import torch.distributed as dist
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+from pointworld.types import FlowClip
+
+
+def _identity(item: Any) -> Any:
+    return item
+
+
+class ClipListDataset(IterableDataset):
+    """In-memory FlowClips, reshuffled each epoch from (seed, epoch), split over ranks then workers.
+
+    Rank r of W takes positions r, r + W, ... of the epoch's order (the last n mod W positions are dropped
+    so every rank's epoch has the same length). When W divides the number of clips, W processes with batch
+    b therefore see, per step, the same clips as one process with batch W·b (the DDP equivalence).
+    """
+
+    def __init__(
+        self,
+        clips: Sequence[FlowClip],
+        seed: int = 0,
+        shuffle: bool = True,
+        rank: int | None = None,
+        world_size: int | None = None,
+    ) -> None:
+        if not clips:
+            raise ValueError("clips: the dataset is empty")
+        self.clips = list(clips)
+        self.seed, self.shuffle, self.epoch = seed, shuffle, 0
+        self.rank, self.world_size = rank, world_size  # None: torch.distributed's, looked up when iterating
+
+    def _place(self) -> tuple[int, int]:
+        initialised = dist.is_available() and dist.is_initialized()
+        rank = self.rank if self.rank is not None else (dist.get_rank() if initialised else 0)
+        world = self.world_size if self.world_size is not None else (dist.get_world_size() if initialised else 1)
+        return rank, world
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    def __iter__(self) -> Iterator[FlowClip]:
+        order = np.arange(len(self.clips))
+        if self.shuffle:
+            order = np.random.default_rng([self.seed, self.epoch]).permutation(len(self.clips))
+        rank, world = self._place()
+        order = order[: len(order) - len(order) % world][rank::world]
+        worker = get_worker_info()
+        if worker is not None:
+            order = order[worker.id :: worker.num_workers]
+        for i in order:
+            yield self.clips[int(i)]
+
+
+class ClipStream:
+    """An endless stream over one source: epochs follow each other; position = (epoch, consumed)."""
+
+    def __init__(self, source: Iterable[FlowClip], num_workers: int = 0) -> None:
+        self.source = source
+        self.num_workers = num_workers
+        self.epoch, self.consumed = 0, 0
+        self._iter: Iterator[FlowClip] | None = None
+
+    def _open(self, skip: int = 0) -> Iterator[FlowClip]:
+        if hasattr(self.source, "set_epoch"):
+            self.source.set_epoch(self.epoch)
+        if skip:
+            self.source.advance(skip)
+        if self.num_workers > 0:
+            loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers, collate_fn=_identity)
+            return iter(loader)
+        return iter(self.source)
+
+    def next(self) -> FlowClip:
+        if self._iter is None:
+            if hasattr(self.source, "advance"):
+                # Sources that can seek (ShardDataset) jump to the saved position without reading.
+                self._iter = self._open(skip=self.consumed)
+            else:
+                self._iter = self._open()
+                for _ in range(self.consumed):  # resume: replay the epoch up to the saved position
+                    next(self._iter)
+        try:
+            clip = next(self._iter)
+        except StopIteration:
+            if self.consumed == 0:
+                raise ValueError("data: a training source yielded no clips") from None
+            self.epoch, self.consumed = self.epoch + 1, 0
+            self._iter = self._open()
+            try:
+                clip = next(self._iter)
+            except StopIteration:
+                raise ValueError("data: a training source yielded no clips") from None
+        self.consumed += 1
+        return clip
+
+    def state_dict(self) -> dict[str, int]:
+        return {"epoch": self.epoch, "consumed": self.consumed}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.epoch, self.consumed = int(state["epoch"]), int(state["consumed"])
+        self._iter = None
+
+
+class MixedClipSource:
+    """Draws each clip from one of several streams with the given weights (mixed-domain sampling)."""
+
+    def __init__(self, streams: Sequence[ClipStream], weights: Sequence[float] | None, seed: int) -> None:
+        if not streams:
+            raise ValueError("data: at least one training source is needed")
+        w = np.ones(len(streams)) if not weights else np.asarray(weights, dtype=np.float64)
+        if w.shape != (len(streams),) or (w < 0).any() or w.sum() <= 0:
+            raise ValueError(
+                f"domain_weights: need {len(streams)} non-negative weights with a positive sum, got {weights}"
+            )
+        self.streams = list(streams)
+        self.p = w / w.sum()
+        self.rng = np.random.default_rng(seed)
+
+    def next_clips(self, n: int) -> list[FlowClip]:
+        picks = self.rng.choice(len(self.streams), size=n, p=self.p) if len(self.streams) > 1 else [0] * n
+        return [self.streams[int(i)].next() for i in picks]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state, "streams": [s.state_dict() for s in self.streams]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if len(state["streams"]) != len(self.streams):
+            raise ValueError(f"data: checkpoint has {len(state['streams'])} sources, this run {len(self.streams)}")
+        self.rng.bit_generator.state = state["rng"]
+        for stream, s in zip(self.streams, state["streams"]):
+            stream.load_state_dict(s)
+
+
+class CameraCountTransform:
+    """ShardDataset transform that fuses a chosen number of cameras (A.3 partial-observability ablation).
+
+    count: an int k, or 'random' (a uniform draw of k in [1, min(max_random, V)] per sample). With a
+    generator (training) the k views are a random subset; without one (evaluation) the first k stored
+    views, so every model is evaluated on the same views. Pickle-able, for DataLoader workers.
+    """
+
+    def __init__(self, cfg: Any, count: int | str, max_random: int = 3) -> None:
+        if count != "random" and (not isinstance(count, int) or count < 1):
+            raise ValueError(f"num_cameras: expected a positive integer or 'random', got {count!r}")
+        self.cfg, self.count, self.max_random = cfg, count, max_random
+
+    def camera_names(self, names: Sequence[str], rng: np.random.Generator | None) -> list[str]:
+        V = len(names)
+        if self.count == "random":
+            k = int(rng.integers(1, min(self.max_random, V) + 1)) if rng is not None else min(self.max_random, V)
+        else:
+            k = min(int(self.count), V)
+        if rng is None:
+            return list(names[:k])
+        chosen = np.sort(rng.choice(V, size=k, replace=False))
+        return [names[int(i)] for i in chosen]
+
+    def __call__(self, raw: Any, rng: np.random.Generator | None) -> FlowClip:
+        from pointworld.data.pipeline import build_flow_clip
+
+        names = self.camera_names([c.name for c in raw.cameras], rng)
+        return build_flow_clip(raw, self.cfg, rng, names)

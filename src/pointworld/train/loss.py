@@ -1,0 +1,124 @@
+"""The PointWorld training objective: movement-weighted Huber with heteroscedastic aleatoric uncertainty.
+
+For clip b, step k and scene point i (supplementary A.7, walkthrough chapter 6):
+
+    δ_{k,i}  = ‖P_{k,i} − x_{0,i}‖                         GT displacement from the t = 0 position
+    m_{k,i}  = σ(κ (δ_{k,i} − τ)) · v_{k,i}                 soft "is moving", zero where unsupervised
+    w_{k,i}  = m_{k,i} / Σ_{k,i ∈ b} m                      normalised over the clip's points and steps
+    ρ_{k,i}  = Σ_xyz huber_δ((P̂ − P) / scale)              Huber on normalised 3D residuals
+    L_b      = Σ_{k,i ∈ b} w_{k,i} ρ_{k,i} e^{−s_{k,i}} + w_{k,i} s_{k,i}
+    L        = (1 / B) Σ_b L_b
+
+Choices, each a LossConfig field:
+- δ_{k,i} is the displacement from x_0 ("ground-truth displacement norm of point i at step k"); the
+  walkthrough's snippet uses the step-to-step difference instead, but the text defines displacement, and
+  the model itself predicts displacements from x_0.
+- residuals are divided by a fixed `residual_scale` in metres (1 cm), so Table 3's δ = 5.0 means the Huber
+  is quadratic up to 5 cm of error and linear beyond.
+- the regulariser is w·s (A.7), not the walkthrough's ½s; the supplementary wins.
+- v_{k,i} = visibility ∧ depth-valid on real clips; on simulation clips every depth-valid point is supervised
+  (A.7), unless `sim_supervise_all` is off.
+- on simulation clips s is replaced by one detached batch-wise constant: the log of the mean predicted
+  variance e^s over the batch's supervised real points (all processes together under DDP), or
+  `sim_log_var` when the batch has no real supervision.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+
+from pointworld.config import LossConfig
+from pointworld.types import PackedBatch
+
+
+def supervision_mask(batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
+    """(H, sum N) bool: which ground-truth positions are supervised (visible ∧ depth-valid; A.7)."""
+    if batch.future_positions is None or batch.visibility is None:
+        raise ValueError("batch.future_positions: training needs ground truth and visibility")
+    depth_ok = batch.scene_depth_valid[None, :]  # (1, sum N)
+    mask = batch.visibility & depth_ok
+    if cfg.sim_supervise_all:
+        point_is_sim = batch.is_sim[batch.scene_batch_index()]  # (sum N,)
+        mask = torch.where(point_is_sim[None, :], depth_ok.expand_as(mask), mask)
+    return mask
+
+
+def movement_likelihood(batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
+    """(H, sum N) m = σ(κ(‖P_k − x_0‖ − τ)) from the ground truth."""
+    displacement = (batch.future_positions - batch.scene_points[None]).norm(dim=-1)  # (H, sum N)
+    return torch.sigmoid(cfg.move_kappa * (displacement - cfg.move_tau))
+
+
+def movement_weights(batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
+    """(H, sum N) weights w, zero where unsupervised, summing to 1 over each clip with any supervision."""
+    m = movement_likelihood(batch, cfg) * supervision_mask(batch, cfg)
+    clip = batch.scene_batch_index()
+    per_clip = torch.zeros(batch.batch_size, dtype=m.dtype, device=m.device).index_add_(0, clip, m.sum(0))
+    denom = per_clip[clip]  # (sum N,) the clip's total m, broadcast over steps
+    return torch.where(denom > 0, m / denom.clamp_min(1e-12), torch.zeros_like(m))
+
+
+def sim_log_variance(
+    log_variance: torch.Tensor, real_mask: torch.Tensor, cfg: LossConfig, group: object | None = None
+) -> torch.Tensor:
+    """Scalar detached constant log-variance for simulation clips.
+
+    log_variance: (H, sum N) clamped predictions; real_mask: (H, sum N) supervised points of real clips.
+    Returns log(mean e^s over real_mask), summed over all processes of `group` when torch.distributed is
+    initialised (so the constant is the global batch's), or cfg.sim_log_var when there is no real point.
+    """
+    s = log_variance.detach().float()
+    stats = torch.stack([(s.exp() * real_mask).sum(), real_mask.sum().to(s.dtype)])
+    if dist.is_available() and dist.is_initialized():
+        dist.all_reduce(stats, group=group)
+    fixed = torch.tensor(cfg.sim_log_var, dtype=s.dtype, device=s.device)
+    return torch.where(stats[1] > 0, (stats[0] / stats[1].clamp_min(1)).clamp_min(1e-30).log(), fixed)
+
+
+def pointworld_loss(
+    positions: torch.Tensor,
+    log_variance: torch.Tensor,
+    batch: PackedBatch,
+    cfg: LossConfig,
+    group: object | None = None,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The training loss of a batch.
+
+    positions: (H, sum N, 3) predicted positions P̂; log_variance: (H, sum N) predicted s;
+    batch: PackedBatch with future_positions (H, sum N, 3) and visibility (H, sum N).
+    Returns (scalar loss, parts) where parts holds floats: loss, huber (Σ w ρ, mean over clips),
+    log_var (mean s over supervised real points, nan if none), sim_log_var (the constant used),
+    supervised (fraction of supervised point-steps).
+    """
+    gt = batch.future_positions
+    if positions.shape != gt.shape:
+        raise ValueError(f"positions: expected shape {tuple(gt.shape)}, got {tuple(positions.shape)}")
+    if log_variance.shape != gt.shape[:2]:
+        raise ValueError(f"log_variance: expected shape {tuple(gt.shape[:2])}, got {tuple(log_variance.shape)}")
+    positions, log_variance = positions.float(), log_variance.float()
+
+    mask = supervision_mask(batch, cfg)
+    weights = movement_weights(batch, cfg)  # (H, sum N)
+    point_is_sim = batch.is_sim[batch.scene_batch_index()][None, :].expand_as(mask)  # (H, sum N)
+
+    s = log_variance.clamp(cfg.log_var_min, cfg.log_var_max)
+    s_sim = sim_log_variance(s, mask & ~point_is_sim, cfg, group)
+    s = torch.where(point_is_sim, s_sim.to(s.dtype), s)
+
+    scale = cfg.residual_scale
+    rho = F.huber_loss(positions / scale, gt.float() / scale, reduction="none", delta=cfg.huber_delta).sum(-1)
+    terms = weights * (rho * torch.exp(-s) + s)  # (H, sum N)
+    loss = terms.sum() / batch.batch_size
+
+    real_mask = mask & ~point_is_sim
+    with torch.no_grad():
+        parts = {
+            "loss": float(loss.detach()),
+            "huber": float((weights * rho).sum() / batch.batch_size),
+            "log_var": float(s[real_mask].mean()) if real_mask.any() else float("nan"),
+            "sim_log_var": float(s_sim),
+            "supervised": float(mask.float().mean()),
+        }
+    return loss, parts

@@ -1,0 +1,344 @@
+"""The training loop: AdamW + warm-up/cosine, mixed-domain batches, AMP, logs, checkpoints, exact resume, DDP.
+
+A run folder holds:
+    config.json                     resolved TrainConfig + model spec (written once, at the start)
+    checkpoints/step_XXXXXXXX.safetensors   the last `keep_checkpoints` training checkpoints
+    log.csv                         one row per `log_every` steps (always on)
+    eval.csv                        one row per periodic evaluation (when eval data is given)
+    tensorboard/                    event files, only when torch.utils.tensorboard imports
+    model.safetensors               the final weights + config (no optimiser), for eval / demo / shipping
+
+Exact resume: a checkpoint stores the model, AdamW state, the step (the schedule is a function of it),
+each process's data position and domain-sampling RNG, and torch RNG states; the per-step torch seed is a
+function of (seed, step, rank). Restarting the same command after `kill -9` continues from the newest
+checkpoint and ends with the same parameters as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
+
+from pointworld.atomic import atomic_write_text
+from pointworld.config import EvalConfig, TrainConfig
+from pointworld.data.collate import collate_clips
+from pointworld.train.checkpoint import (
+    checkpoint_path,
+    latest_checkpoint,
+    load_checkpoint,
+    prune_checkpoints,
+    restore_torch_rng,
+    save_checkpoint,
+)
+from pointworld.train.data import ClipStream, MixedClipSource
+from pointworld.train.distributed import DistInfo, barrier, init_distributed, mean_over_processes
+from pointworld.train.loss import pointworld_loss
+from pointworld.train.models import build_model, default_model_config, model_spec
+from pointworld.train.rollout import rollout_forward
+from pointworld.train.schedule import learning_rate
+from pointworld.types import FlowClip
+
+# TrainConfig fields that may change between a run and its resumption (bookkeeping, not optimisation).
+RESUMABLE_CHANGES = frozenset(
+    {"steps", "log_every", "checkpoint_every", "keep_checkpoints", "eval_every", "eval_max_clips", "num_workers",
+     "normalization_clips"}
+)
+LOG_COLUMNS = ("step", "loss", "huber", "log_var", "sim_log_var", "supervised", "lr", "grad_norm", "clips_per_s",
+               "elapsed_s")
+EVAL_COLUMNS = ("step", "l2", "l2_moved", "l2_static", "num_clips")
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header; `truncate_after(step)` drops rows a crash left past a checkpoint."""
+
+    def __init__(self, path: Path, columns: Sequence[str]) -> None:
+        self.path, self.columns = path, tuple(columns)
+
+    def truncate_after(self, step: int) -> None:
+        if not self.path.exists():
+            return
+        with self.path.open(newline="") as f:
+            # A kill during an append can leave a torn last row: keep only complete rows up to `step`.
+            rows = [r for r in csv.DictReader(f) if _complete(r, self.columns) and int(r["step"]) <= step]
+        text = ",".join(self.columns) + "\n" + "".join(",".join(r[c] for c in self.columns) + "\n" for r in rows)
+        atomic_write_text(self.path, text)
+
+    def append(self, row: dict[str, Any]) -> None:
+        new = not self.path.exists()
+        with self.path.open("a", newline="") as f:
+            writer = csv.writer(f)
+            if new:
+                writer.writerow(self.columns)
+            writer.writerow([_fmt(row.get(c, "")) for c in self.columns])
+
+
+def _complete(row: dict[str, Any], columns: Sequence[str]) -> bool:
+    return all(row.get(c) is not None for c in columns) and str(row["step"]).isdigit()
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
+def _tensorboard(folder: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional; CSV is the always-on log
+        return None
+    return SummaryWriter(str(folder))
+
+
+class Trainer:
+    """Trains one world model on one or more clip sources (see module docstring).
+
+    sources: iterables of FlowClips (one per data folder / domain), each deterministic given its seed and
+    epoch and already split across DDP ranks; eval_clips: a zero-argument callable returning an iterable
+    of evaluation FlowClips, or None; model_cfg: overrides the default config of cfg.model.
+    """
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        out_dir: str | Path,
+        sources: Sequence[Iterable[FlowClip]],
+        eval_clips: Callable[[], Iterable[FlowClip]] | None = None,
+        model_cfg: Any = None,
+        horizon: int = 10,
+        device: str | None = None,
+        progress: bool = True,
+        dist_info: DistInfo | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.out = Path(out_dir)
+        self.info = dist_info or init_distributed(device)
+        if cfg.batch_size % self.info.world_size:
+            raise ValueError(f"batch_size: {cfg.batch_size} is not divisible by {self.info.world_size} processes")
+        if cfg.steps <= 0:
+            raise ValueError(f"steps: must be positive, got {cfg.steps}")
+        self.local_batch = cfg.batch_size // self.info.world_size
+        self.progress = progress
+        self.eval_clips = eval_clips
+        # Autoregressive rollouts (A.2) train a one-step model applied H times.
+        model_horizon = horizon if cfg.rollout == "chunked" else 1
+        self.model_cfg = model_cfg if model_cfg is not None else default_model_config(
+            cfg.model, cfg.preset, model_horizon
+        )
+        self.spec = model_spec(cfg.model, self.model_cfg)
+
+        torch.manual_seed(cfg.seed)  # identical initialisation on every rank
+        self.model = build_model(cfg.model, self.model_cfg).to(self.info.device)
+        if not any(p.requires_grad for p in self.model.parameters()):
+            raise ValueError(f"model: {cfg.model!r} has no trainable parameters")
+        self.optimizer = torch.optim.AdamW(
+            [p for p in self.model.parameters() if p.requires_grad],
+            lr=cfg.lr,
+            betas=cfg.betas,
+            weight_decay=cfg.weight_decay,
+        )
+        self.ddp: nn.Module = self.model
+        if self.info.distributed:
+            ids = [self.info.device.index] if self.info.device.type == "cuda" else None
+            self.ddp = DistributedDataParallel(self.model, device_ids=ids)
+        self.data = MixedClipSource(
+            [ClipStream(s, cfg.num_workers) for s in sources], cfg.domain_weights, seed=cfg.seed
+        )
+        self.step = 0
+        self.elapsed = 0.0
+        self.resumed_from: int | None = None
+
+    # -- state -----------------------------------------------------------------------------------
+
+    def _gather(self, obj: Any) -> list[Any]:
+        if not self.info.distributed:
+            return [obj]
+        out: list[Any] = [None] * self.info.world_size
+        dist.all_gather_object(out, obj)
+        return out
+
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "elapsed_s": self.elapsed,
+            "train_config": dataclasses.asdict(self.cfg),
+            "model": self.spec,
+            "world_size": self.info.world_size,
+            "data": self._gather(self.data.state_dict()),
+        }
+
+    def save(self) -> Path:
+        """Write a checkpoint of the current state (collective under DDP; rank 0 writes)."""
+        meta = self._meta()
+        path = checkpoint_path(self.out / "checkpoints", self.step)
+        if self.info.is_main:
+            save_checkpoint(path, self.model.state_dict(), self.optimizer.state_dict(), meta)
+            prune_checkpoints(self.out / "checkpoints", self.cfg.keep_checkpoints)
+        barrier()
+        return path
+
+    def _check_resumable(self, saved: dict[str, Any]) -> None:
+        now = dataclasses.asdict(self.cfg)
+        changed = sorted(
+            k for k in now if k not in RESUMABLE_CHANGES and json.dumps(now[k]) != json.dumps(saved.get(k))
+        )
+        if changed:
+            raise ValueError(
+                f"--out {self.out}: holds a run with different settings ({', '.join(changed)}); "
+                "use a new --out folder or the same settings"
+            )
+
+    def resume(self) -> bool:
+        """Load the newest checkpoint in the run folder, if any. Returns whether it resumed."""
+        folder = self.out / "checkpoints"
+        if self.info.is_main and folder.is_dir():
+            for stale in folder.glob(".step_*.tmp"):  # temporary files of a write that a kill interrupted
+                stale.unlink(missing_ok=True)
+        barrier()
+        path = latest_checkpoint(folder)
+        if path is None:
+            return False
+        model_state, optim_state, meta = load_checkpoint(path)
+        self._check_resumable(meta["train_config"])
+        if meta["model"] != json.loads(json.dumps(self.spec)):
+            raise ValueError(f"--out {self.out}: the checkpoint's model differs from this run's model")
+        if meta["world_size"] != self.info.world_size:
+            raise ValueError(
+                f"--out {self.out}: checkpoint was written by {meta['world_size']} processes, this run has "
+                f"{self.info.world_size}; exact resume needs the same process count"
+            )
+        self.model.load_state_dict(model_state)
+        self.optimizer.load_state_dict(optim_state)
+        self.data.load_state_dict(meta["data"][self.info.rank])
+        restore_torch_rng(meta["torch_rng"])
+        self.step, self.elapsed, self.resumed_from = int(meta["step"]), float(meta["elapsed_s"]), int(meta["step"])
+        return True
+
+    # -- loop ------------------------------------------------------------------------------------
+
+    def _train_step(self) -> tuple[dict[str, float], float]:
+        cfg = self.cfg
+        lr = learning_rate(self.step, cfg.lr, cfg.steps, cfg.warmup_steps, cfg.min_lr_ratio)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        # Per-step seed: randomness inside the model (DropPath, ...) is a function of (seed, step, rank).
+        torch.manual_seed(cfg.seed * 1_000_003 + self.step * 7919 + self.info.rank)
+        batch = collate_clips(self.data.next_clips(self.local_batch)).to(self.info.device, non_blocking=True)
+        use_amp = cfg.amp and self.info.device.type == "cuda"
+        with torch.autocast(device_type=self.info.device.type, dtype=torch.bfloat16, enabled=use_amp):
+            positions, log_var = rollout_forward(self.ddp, batch, cfg.rollout, self.step, cfg.self_feeding_warmup)
+        loss, parts = pointworld_loss(positions, log_var, batch, cfg.loss)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"training: non-finite loss at step {self.step}: {parts}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.step += 1
+        return dict(parts, lr=lr, grad_norm=float(grad_norm)), float(batch.batch_size * self.info.world_size)
+
+    def _evaluate(self) -> dict[str, Any] | None:
+        if self.eval_clips is None:
+            return None
+        result = None
+        if self.info.is_main:
+            from pointworld.eval.runner import evaluate_models
+
+            self.model.eval()
+            with torch.no_grad():
+                res = evaluate_models(
+                    {"model": self.model}, self.eval_clips(), EvalConfig(), self.info.device,
+                    max_clips=self.cfg.eval_max_clips,
+                )
+            self.model.train()
+            result = res["model"]
+            row = {k: result[k] for k in EVAL_COLUMNS if k != "step"}
+            CsvLog(self.out / "eval.csv", EVAL_COLUMNS).append(dict(row, step=self.step))
+        barrier()
+        return result
+
+    def _fit_normalization(self) -> None:
+        """Fit the model's input statistics (PointWorldModel.fit_normalization) on the first clips of each
+        source, read through fresh iterators so the training streams' positions are untouched. Under DDP the
+        statistics of rank 0 are the ones used: DDP broadcasts its buffers at every forward."""
+        fit = getattr(self.model, "fit_normalization", None)
+        if fit is None or self.cfg.normalization_clips <= 0:
+            return
+        per_source = max(1, self.cfg.normalization_clips // len(self.data.streams))
+        clips: list[FlowClip] = []
+        for stream in self.data.streams:
+            if hasattr(stream.source, "set_epoch"):
+                stream.source.set_epoch(0)
+            for n, clip in enumerate(stream.source):
+                if n >= per_source:
+                    break
+                clips.append(clip)
+        size = max(1, self.local_batch)
+        fit([collate_clips(clips[i : i + size]).to(self.info.device) for i in range(0, len(clips), size)])
+
+    def run(self) -> dict[str, Any]:
+        """Train to cfg.steps (resuming if the run folder has a checkpoint). Returns a summary dict."""
+        cfg, main = self.cfg, self.info.is_main
+        if not self.resume():
+            self._fit_normalization()
+        if main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(self.out / "config.json", json.dumps(
+                {"train_config": dataclasses.asdict(cfg), "model": self.spec}, indent=2))
+        log = CsvLog(self.out / "log.csv", LOG_COLUMNS)
+        if main:
+            log.truncate_after(self.step)
+            CsvLog(self.out / "eval.csv", EVAL_COLUMNS).truncate_after(self.step)
+        writer = _tensorboard(self.out / "tensorboard") if main else None
+        bar = tqdm(total=cfg.steps, initial=self.step, disable=not (self.progress and main), unit="step",
+                   dynamic_ncols=True)
+        self.model.train()
+        rate, parts, last_eval = 0.0, {}, None
+        try:
+            while self.step < cfg.steps:
+                t0 = time.perf_counter()
+                parts, clips = self._train_step()
+                dt = time.perf_counter() - t0
+                self.elapsed += dt
+                rate = clips / dt if rate == 0 else 0.9 * rate + 0.1 * clips / dt
+                bar.update(1)
+                bar.set_postfix(loss=f"{parts['loss']:.4g}", clips_s=f"{rate:.3g}")
+                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                    row = mean_over_processes(parts, self.info.device)
+                    if main:
+                        log.append(dict(row, step=self.step, clips_per_s=rate, elapsed_s=self.elapsed))
+                        if writer is not None:
+                            for k, v in row.items():
+                                writer.add_scalar(f"train/{k}", v, self.step)
+                if cfg.eval_every and self.step % cfg.eval_every == 0 and self.step < cfg.steps:
+                    last_eval = self._evaluate()
+                if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
+                    self.save()
+        finally:
+            bar.close()
+            if writer is not None:
+                writer.close()
+        if self.resumed_from != cfg.steps or not (self.out / "model.safetensors").exists():
+            last_eval = self._evaluate() or last_eval
+            meta = {k: v for k, v in self._meta().items() if k != "data"}  # collective: every rank
+            if main:
+                save_checkpoint(self.out / "model.safetensors", self.model.state_dict(), None, meta)
+        barrier()
+        return {
+            "out": str(self.out),
+            "steps": self.step,
+            "resumed_from": self.resumed_from,
+            "final_loss": parts.get("loss", float("nan")),
+            "clips_per_s": rate,
+            "elapsed_s": self.elapsed,
+            "eval": last_eval,
+        }

@@ -1,0 +1,116 @@
+"""A.8 metrics against direct computation; the runner on baselines; rollout strategies (A.2)."""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from pointworld.config import EvalConfig
+from pointworld.data.collate import collate_clips
+from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
+from pointworld.eval.runner import evaluate_models, make_strategy
+from pointworld.model.baselines import ZeroMotion
+from pointworld.train.rollout import autoregressive_forward, sliding_window_rollout
+from tests.conftest import random_flow_clip
+
+
+def test_clip_metrics_match_hand_computation():
+    x0 = np.zeros((3, 3))
+    gt = np.zeros((2, 3, 3))
+    gt[:, 0, 0] = [0.02, 0.05]  # point 0 moves (beyond 1 cm), points 1 and 2 stay
+    pred = gt.copy()
+    pred[0, 0, 0] += 0.01  # errors: step 0 → [0.01, 0.02, 0.0]; step 1 → [0.03, 0.0, 0.04]
+    pred[1, 0, 0] += 0.03
+    pred[0, 1, 1] += 0.02
+    pred[1, 2, 2] += 0.04
+    valid = np.array([[True, True, True], [False, True, True]])
+    errors = point_errors(pred, gt)
+    moved = movers(gt, x0, valid, 0.01)
+    assert moved.tolist() == [True, False, False]
+    m = clip_metrics(errors, valid, moved)
+    np.testing.assert_allclose(m["all"], [0.01, 0.02])  # step 0: mean(.01,.02,0); step 1: mean(0, .04)
+    np.testing.assert_allclose(m["moved"][0], 0.01)
+    assert np.isnan(m["moved"][1])  # the only mover is invalid at step 1
+    np.testing.assert_allclose(m["static"], [0.01, 0.02])
+    acc = MetricAccumulator()
+    acc.add(m)
+    acc.add({"all": np.array([0.03, 0.05]), "moved": np.array([np.nan, np.nan]), "static": np.array([0.03, 0.05])})
+    s = acc.summary()
+    assert s["l2"] == pytest.approx((0.015 + 0.04) / 2)
+    assert s["l2_moved"] == pytest.approx(0.01)  # the second clip has no movers: not averaged in
+    assert s["l2_moved_per_step"][0] == pytest.approx(0.01) and np.isnan(s["l2_moved_per_step"][1])
+    assert s["num_clips"] == 2 and s["num_clips_moved"] == 1
+
+
+def _direct_l2(clips, predict, threshold, split):
+    values = []
+    for c in clips:
+        valid = c.visibility & c.scene.depth_valid[None] if c.domain == "real" else np.ones_like(c.visibility)
+        disp = np.linalg.norm(c.future_positions - c.scene.points[None], axis=-1)
+        mover = (np.where(valid, disp, 0) > threshold).any(0)
+        sel = {"all": valid, "moved": valid & mover[None], "static": valid & ~mover[None]}[split]
+        err = np.linalg.norm(predict(c) - c.future_positions, axis=-1)
+        steps = [err[t][sel[t]].mean() for t in range(err.shape[0]) if sel[t].any()]
+        if steps:
+            values.append(np.mean(steps))
+    return np.mean(values)
+
+
+def test_runner_matches_direct_computation(rng):
+    clips = [random_flow_clip(rng, num_points=50, horizon=4, domain=d) for d in ("real", "sim", "real")]
+    for c in clips:
+        c.future_positions[:, :10] += 0.05  # some clear movers
+    cfg = EvalConfig(batch_size=2)
+    res = evaluate_models({"zero": ZeroMotion()}, iter(clips), cfg)["zero"]
+    for split, key in (("all", "l2"), ("moved", "l2_moved"), ("static", "l2_static")):
+        expected = _direct_l2(clips, lambda c: np.broadcast_to(c.scene.points, c.future_positions.shape), 0.01, split)
+        assert res[key] == pytest.approx(expected, rel=1e-6)
+    assert res["num_clips"] == 3 and len(res["l2_moved_per_step"]) == 4
+
+
+class _FollowRobotMean(nn.Module):
+    """Scene moves by the robot's mean displacement: consistent under any re-windowing."""
+
+    def __init__(self, horizon: int) -> None:
+        super().__init__()
+        self.cfg = SimpleNamespace(horizon=horizon)
+        self.calls = 0
+
+    def forward(self, batch):
+        self.calls += 1
+        assert batch.horizon == self.cfg.horizon
+        shift = batch.robot_positions[1:].mean(1) - batch.robot_positions[0].mean(0)  # (H, 3) one clip
+        pos = batch.scene_points[None] + shift[:, None]
+        return pos, torch.zeros(pos.shape[:2])
+
+
+def test_sliding_windows_and_autoregressive_rollouts(rng):
+    clip = random_flow_clip(rng, num_points=20, horizon=6)
+    batch = collate_clips([clip])
+    chunk = _FollowRobotMean(6)
+    full, _ = chunk(batch)
+    for window in (1, 2, 4):
+        chunk.calls = 0
+        pos, s = sliding_window_rollout(chunk, batch, window, 6)
+        torch.testing.assert_close(pos, full)
+        assert chunk.calls == -(-6 // window) and s.shape == (6, 20)
+    one_step = _FollowRobotMean(1)
+    torch.testing.assert_close(make_strategy(one_step, None)(one_step, batch)[0], full)
+    # Teacher forcing restarts every step from the ground truth.
+    tf, _ = autoregressive_forward(one_step, batch, teacher_forcing=True)
+    r = batch.robot_positions.mean(1)
+    starts = torch.cat([batch.scene_points[None], batch.future_positions[:-1]])
+    torch.testing.assert_close(tf, starts + (r[1:] - r[:-1])[:, None])
+    with pytest.raises(ValueError, match="window"):
+        sliding_window_rollout(chunk, batch, 7, 6)
+
+
+def test_runner_rejects_clips_without_ground_truth(rng):
+    clip = dataclasses.replace(random_flow_clip(rng, num_points=10, horizon=2), future_positions=None, visibility=None)
+    with pytest.raises(ValueError, match="ground-truth"):
+        evaluate_models({"zero": ZeroMotion()}, [clip], EvalConfig())

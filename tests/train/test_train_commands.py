@@ -1,0 +1,101 @@
+"""`pointworld train` and `pointworld eval` end to end on a tiny shard folder (CLI, real data path)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pointworld.cli import main
+from pointworld.data.shards import ShardWriter
+from tests.conftest import random_raw_clip
+
+
+@pytest.fixture(scope="module")
+def shard_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("shards")
+    rng = np.random.default_rng(5)
+    with ShardWriter(out, max_clips_per_shard=2) as writer:
+        for i in range(4):
+            writer.write(random_raw_clip(rng, f"clip{i:02d}", domain="real" if i % 2 else "sim"))
+    return out
+
+
+def test_train_then_eval_cli(shard_dir, tmp_path, capsys):
+    run = tmp_path / "run"
+    code = main(["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1",
+                 "--data", str(shard_dir), "--eval-data", str(shard_dir),
+                 "--out", str(run), "--steps", "3", "--batch-size", "2", "--checkpoint-every", "2",
+                 "--log-every", "1", "--no-progress", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["steps"] == 3 and np.isfinite(summary["final_loss"])
+    assert (run / "model.safetensors").is_file() and (run / "log.csv").is_file()
+    assert summary["eval"]["num_clips"] == 4
+
+    code = main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--baselines",
+                 "zero_motion,gripper_follow,gbnd", "--gbnd-checkpoint", str(run), "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    for block in (result, *result["baselines"].values()):
+        for key in ("l2", "l2_moved", "l2_static", "l2_moved_per_step", "num_clips"):
+            assert key in block
+        assert block["num_clips"] == 4 and len(block["l2_moved_per_step"]) == 3
+    # The model and the gbnd baseline are the same checkpoint here: identical numbers.
+    assert result["l2"] == pytest.approx(result["baselines"]["gbnd"]["l2"])
+    assert result["baselines"]["zero_motion"]["l2"] > 0
+
+
+def test_eval_cli_bad_input(shard_dir, capsys):
+    assert main(["eval", "--data", str(shard_dir), "--baselines", "nope"]) == 2
+    assert "--baselines" in capsys.readouterr().err
+    assert main(["eval", "--data", str(shard_dir), "--baselines", "gbnd"]) == 2
+    assert main(["train", "--data", str(shard_dir / "missing"), "--out", "x", "--model", "gbnd"]) == 2
+
+
+def test_kill_9_then_rerun_gives_the_uninterrupted_result(shard_dir, tmp_path, capsys):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import torch
+
+    from pointworld.train.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
+
+    def argv(out):
+        return ["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1", "--data", str(shard_dir),
+                "--out", str(out), "--steps", "8", "--batch-size", "1", "--checkpoint-every", "1",
+                "--log-every", "1", "--no-progress", "--json"]
+
+    assert main(argv(tmp_path / "full")) == 0
+    capsys.readouterr()
+    run = tmp_path / "killed"
+    # Same thread count as this process: bit-exact comparisons need the same float reduction order.
+    env = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))
+    proc = subprocess.Popen([sys.executable, "-m", "pointworld.cli", *argv(run)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            found = list_checkpoints(run / "checkpoints")
+            if found and found[-1][0] >= 3:
+                break
+            time.sleep(0.05)
+        killed = proc.poll() is None
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if killed:
+        assert latest_checkpoint(run / "checkpoints") is not None
+        assert not (run / "model.safetensors").exists()
+    assert main(argv(run)) == 0
+    capsys.readouterr()
+    a = load_checkpoint(tmp_path / "full" / "model.safetensors")[0]
+    b = load_checkpoint(run / "model.safetensors")[0]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

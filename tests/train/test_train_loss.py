@@ -1,0 +1,138 @@
+"""The training loss: hand-computed value, visibility masking, simulation constant-variance rule."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pointworld.config import LossConfig
+from pointworld.data.collate import collate_clips
+from pointworld.train.loss import movement_weights, pointworld_loss
+from tests.conftest import random_flow_clip
+
+
+def _two_point_clip(rng, future, visibility, domain="real", depth_valid=(True, True)):
+    clip = random_flow_clip(rng, num_points=2, num_robot=4, horizon=1, domain=domain)
+    scene = dataclasses.replace(
+        clip.scene,
+        points=np.array([[0, 0, 0], [1, 0, 0]], np.float32),
+        depth_valid=np.array(depth_valid),
+    )
+    return dataclasses.replace(
+        clip, scene=scene, future_positions=np.asarray(future, np.float32)[None], visibility=np.array([visibility])
+    )
+
+
+def _sigmoid(x):
+    return 1 / (1 + math.exp(-x))
+
+
+def test_loss_equals_hand_computed_value(rng):
+    cfg = LossConfig()
+    clip = _two_point_clip(rng, [[0.03, 0, 0], [1.0, 0.002, 0]], [True, True])
+    batch = collate_clips([clip])
+    pred = torch.tensor([[[0.10, 0, 0], [1.0, 0.0, 0]]])
+    s = torch.tensor([[0.5, -0.3]])
+    loss, parts = pointworld_loss(pred, s, batch, cfg)
+
+    # residuals / 1 cm: point 0 → 7 (beyond δ = 5, linear part), point 1 → 0.2 (quadratic part).
+    rho = [5.0 * (7.0 - 2.5), 0.5 * 0.2**2]
+    m = [_sigmoid(100 * (0.03 - 0.01)), _sigmoid(100 * (0.002 - 0.01))]
+    w = [mi / sum(m) for mi in m]
+    expected = sum(wi * (ri * math.exp(-si) + si) for wi, ri, si in zip(w, rho, [0.5, -0.3]))
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    assert parts["huber"] == pytest.approx(sum(wi * ri for wi, ri in zip(w, rho)), rel=1e-5)
+
+
+def test_batch_loss_is_mean_of_clip_losses(rng):
+    cfg = LossConfig()
+    clips = [random_flow_clip(rng, num_points=30, horizon=3, domain="real") for _ in range(3)]
+    batch = collate_clips(clips)
+    pred = batch.future_positions + 0.02 * torch.randn(batch.future_positions.shape)
+    s = 0.3 * torch.randn(pred.shape[:2])
+    loss, _ = pointworld_loss(pred, s, batch, cfg)
+    singles = []
+    for b in range(3):
+        lo, hi = batch.scene_offsets[b], batch.scene_offsets[b + 1]
+        singles.append(pointworld_loss(pred[:, lo:hi], s[:, lo:hi], collate_clips([clips[b]]), cfg)[0])
+    assert loss.item() == pytest.approx(float(torch.stack(singles).mean()), rel=1e-5)
+    w = movement_weights(batch, cfg)
+    for b in range(3):
+        assert w[:, batch.scene_offsets[b] : batch.scene_offsets[b + 1]].sum().item() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("domain", ["real", "sim"])
+def test_invisible_and_depth_invalid_points_get_zero_weight(rng, domain):
+    cfg = LossConfig(sim_supervise_all=False)
+    clip = random_flow_clip(rng, num_points=40, horizon=4, domain=domain)
+    depth_valid = np.ones(40, bool)
+    depth_valid[:5] = False
+    clip = dataclasses.replace(clip, scene=dataclasses.replace(clip.scene, depth_valid=depth_valid))
+    batch = collate_clips([clip])
+    unsupervised = ~batch.visibility | ~batch.scene_depth_valid[None]
+    assert unsupervised.any() and (~unsupervised).any()
+    pred = batch.future_positions + 0.01
+    s = torch.zeros(pred.shape[:2])
+    base, _ = pointworld_loss(pred, s, batch, cfg)
+    pred2 = pred.clone()
+    pred2[unsupervised] += 5.0
+    s2 = s.clone()
+    s2[unsupervised] = 3.0
+    changed, _ = pointworld_loss(pred2, s2, batch, cfg)
+    assert changed.item() == base.item()
+    # ... while changing a supervised point does change it (the test can fail).
+    pred2[~unsupervised] += 0.05
+    assert pointworld_loss(pred2, s2, batch, cfg)[0].item() != base.item()
+
+
+def test_sim_clips_supervise_all_depth_valid_points_by_default(rng):
+    clip = random_flow_clip(rng, num_points=40, horizon=4, domain="sim")
+    batch = collate_clips([clip])
+    assert (~batch.visibility).any()
+    pred = batch.future_positions.clone()
+    base, _ = pointworld_loss(pred, torch.zeros(pred.shape[:2]), batch, LossConfig())
+    pred[~batch.visibility] += 0.05
+    assert pointworld_loss(pred, torch.zeros(pred.shape[:2]), batch, LossConfig())[0].item() > base.item()
+
+
+def test_sim_loss_independent_of_predicted_log_variance(rng):
+    cfg = LossConfig()
+    batch = collate_clips([random_flow_clip(rng, num_points=30, horizon=3, domain="sim") for _ in range(2)])
+    pred = batch.future_positions + 0.01
+    s = torch.randn(pred.shape[:2], requires_grad=True)
+    loss, parts = pointworld_loss(pred, s, batch, cfg)
+    loss2, _ = pointworld_loss(pred, 5 * torch.randn(pred.shape[:2]), batch, cfg)
+    assert loss.item() == loss2.item()
+    assert parts["sim_log_var"] == cfg.sim_log_var
+    loss.backward()
+    assert torch.count_nonzero(s.grad) == 0
+
+
+def test_sim_constant_matches_mean_real_variance(rng):
+    cfg = LossConfig()
+    clips = [
+        random_flow_clip(rng, num_points=30, horizon=3, domain="real"),
+        random_flow_clip(rng, num_points=20, horizon=3, domain="sim"),
+    ]
+    batch = collate_clips(clips)
+    pred = batch.future_positions + 0.01
+    s = torch.randn(pred.shape[:2], requires_grad=True)
+    loss, parts = pointworld_loss(pred, s, batch, cfg)
+    real_supervised = batch.visibility[:, :30]
+    expected = math.log(float(s.detach()[:, :30][real_supervised].exp().mean()))
+    assert parts["sim_log_var"] == pytest.approx(expected, rel=1e-5)
+    loss.backward()
+    assert torch.count_nonzero(s.grad[:, 30:]) == 0  # sim predictions get no log-variance gradient
+    assert torch.count_nonzero(s.grad[:, :30][real_supervised]) > 0
+
+
+def test_loss_rejects_wrong_shapes(rng):
+    batch = collate_clips([random_flow_clip(rng, num_points=10, horizon=2)])
+    with pytest.raises(ValueError, match="positions"):
+        pointworld_loss(torch.zeros(2, 9, 3), torch.zeros(2, 10), batch, LossConfig())
+    with pytest.raises(ValueError, match="log_variance"):
+        pointworld_loss(torch.zeros(2, 10, 3), torch.zeros(3, 10), batch, LossConfig())
