@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 # MuJoCo picks its GL backend at first import, so set it before any test imports mujoco.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -57,6 +58,15 @@ def random_flow_clip(
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Tests run many small ops: one thread avoids OpenMP oversubscription on a 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def _rotation_z(angle: float) -> np.ndarray:

@@ -21,16 +21,6 @@ from pointworld.model.encoders import (
 )
 from pointworld.types import CameraIntrinsics, RGBDView
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Many small ops: one thread avoids OpenMP oversubscription on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 W, H = 64, 48
 
 

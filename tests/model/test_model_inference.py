@@ -16,15 +16,6 @@ from pointworld.model.inference import WorldModel, config_from_dict, config_to_d
 from pointworld.model.pointworld import PointWorldModel
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Many small ops: one thread avoids OpenMP oversubscription on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def small_model() -> PointWorldModel:
     torch.manual_seed(0)
     cfg = ModelConfig(enc_depths=(1, 1), enc_channels=(16, 32), enc_heads=(2, 4), enc_strides=(1, 2),

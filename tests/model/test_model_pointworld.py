@@ -15,15 +15,6 @@ from pointworld.data.features import scene_features
 from pointworld.model.pointworld import PointWorldModel
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Many small ops: one thread avoids OpenMP oversubscription on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def fast_config(**kw) -> ModelConfig:
     """Two stages, narrow, patch 64: every code path of the backbone at test speed."""
     base = dict(enc_depths=(2, 1), enc_channels=(16, 32), enc_heads=(2, 4), enc_strides=(1, 2),
