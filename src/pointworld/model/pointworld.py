@@ -18,22 +18,14 @@ import torch
 from torch import nn
 
 from pointworld.config import ModelConfig
+from pointworld.data.features import ROBOT_FEATURE_DIM, SCENE_FEATURE_DIM, robot_features, scene_features
 from pointworld.model.encoders import ENCODER_DIMS
 from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
 from pointworld.types import PackedBatch
 
-ROBOT_FEATURE_DIM = 17  # position 3, colour 3, normal 3, openness 1, velocity 3, acceleration 3, t/(T-1) 1
-
-
-def scene_feature_dim(num_frames: int) -> int:
-    """Table 2 scene features: position 3, colour 3, normal 3, openness sequence T, distances T."""
-    return 9 + 2 * num_frames
-
 
 def _features(batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
-    # Imported here so the model module loads even while the data package is being written.
-    from pointworld.data.features import robot_features, scene_features
-
+    """Table 2 features: (sum N, 9 + 2T) scene, (T, sum R, 17) robot."""
     return scene_features(batch), robot_features(batch)
 
 
@@ -87,7 +79,7 @@ class PointWorldModel(nn.Module):
             raise ValueError(f"horizon: expected >= 1, got {cfg.horizon}")
         self.cfg = cfg
         T, c0 = cfg.horizon + 1, cfg.enc_channels[0]
-        ds = scene_feature_dim(T)
+        ds = SCENE_FEATURE_DIM(T)
         self.register_buffer("scene_mean", torch.zeros(ds))
         self.register_buffer("scene_std", torch.ones(ds))
         self.register_buffer("robot_mean", torch.zeros(ROBOT_FEATURE_DIM))
