@@ -11,26 +11,16 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from pointworld.geometry.se3 import quat_multiply
 from pointworld.robots import assets
 from pointworld.sim.scene import SimScene
 
 _DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz: 180 degrees about x, so the root's +z points down
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
-
-
 def top_down_quat(yaw: float) -> np.ndarray:
     """(4,) wxyz root orientation pointing the fingers down, rotated by `yaw` about world z."""
-    return _quat_mul(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), _DOWN)
+    return quat_multiply(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), _DOWN)
 
 
 def quat_from_axes(pointing: np.ndarray, closing: np.ndarray) -> np.ndarray:

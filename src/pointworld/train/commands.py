@@ -108,6 +108,9 @@ def run_train(args: argparse.Namespace) -> int:
         open_shards(d, train=True, seed=cfg.seed + i, num_cameras=args.num_cameras, augment=not args.no_augment)
         for i, d in enumerate(args.data)
     ]
+    for d, source in zip(args.data, sources):
+        if len(source.index) == 0:
+            raise ValueError(f"--data {d}: the shard folder holds no clips; generate some with `pointworld sim generate`")
     horizon = sources[0].index.read(0).num_frames - 1
     eval_clips = None
     if args.eval_data:
