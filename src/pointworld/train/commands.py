@@ -110,7 +110,7 @@ def run_train(args: argparse.Namespace) -> int:
     ]
     for d, source in zip(args.data, sources):
         if len(source.index) == 0:
-            raise ValueError(f"--data {d}: the shard folder holds no clips; generate some with `pointworld sim generate`")
+            raise ValueError(f"--data {d}: the shard folder holds no clips; make some with `pointworld sim generate`")
     horizon = sources[0].index.read(0).num_frames - 1
     eval_clips = None
     if args.eval_data:
