@@ -5,7 +5,9 @@ Each section belongs to one subsystem; add a section by appending, keep one docs
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 # ----------------------------------------------------------------------------------------------
 # data preprocessing and augmentation (supplementary Table 1)
@@ -267,3 +269,32 @@ def model_preset(name: str) -> ModelConfig:
     if name not in MODEL_PRESETS:
         raise ValueError(f"preset: expected one of {sorted(MODEL_PRESETS)}, got {name!r}")
     return MODEL_PRESETS[name]
+
+
+# ----------------------------------------------------------------------------------------------
+# configs back from JSON (checkpoints store dataclasses.asdict output)
+
+
+def config_from_dict(cls: type, data: dict) -> Any:
+    """Rebuild a (possibly nested) frozen dataclass config `cls` from dataclasses.asdict / JSON output.
+
+    Lists become tuples; a field whose default is a dataclass is rebuilt from its dict; unknown keys raise
+    ValueError (a checkpoint from another version).
+    """
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown keys {unknown}")
+    kwargs = {}
+    for name, value in data.items():
+        f = fields[name]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            kwargs[name] = config_from_dict(type(default), value)
+        else:
+            kwargs[name] = _tuples(value)
+    return cls(**kwargs)
+
+
+def _tuples(value: Any) -> Any:
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value

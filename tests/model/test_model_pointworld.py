@@ -125,6 +125,11 @@ def test_bad_inputs_raise_clear_errors(rng):
     short = collate_clips([random_flow_clip(rng, num_points=50, num_robot=5, horizon=5)])
     with pytest.raises(ValueError, match="robot_positions: expected T = horizon \\+ 1 = 11 robot steps, got 6"):
         m(short)
+    for name in ("gripper_openness", "robot_openness"):
+        inf = dataclasses.replace(batch, **{name: getattr(batch, name).clone()})
+        getattr(inf, name)[0, 0] = float("inf")
+        with pytest.raises(ValueError, match=f"{name}: contains NaN or inf"):
+            m(inf)
     bad_normals = dataclasses.replace(batch, robot_normals=batch.robot_normals[:5])
     with pytest.raises(ValueError, match="robot_normals"):
         m(bad_normals)
@@ -184,3 +189,7 @@ def test_model_with_2d_features_uses_them(rng):
         p1, _ = m(collate_clips([c1]))
         p2, _ = m(collate_clips([c2]))
     assert (p1 - p2).abs().max() > 1e-4
+    batch = collate_clips([c1])  # SceneState refuses NaN features; a hand-made batch must be caught too
+    batch.scene_features[7, 3] = float("nan")
+    with pytest.raises(ValueError, match="scene_features: contains NaN"):
+        m(batch)

@@ -58,3 +58,18 @@ def test_backbone_keeps_points_and_width():
     grid = torch.randint(0, 30, (200, 3))
     out = net(torch.randn(200, 8), level_of(grid, torch.zeros(200, dtype=torch.int64), 1))
     assert out.shape == (200, 8) and torch.isfinite(out).all()
+
+
+def test_drop_path_is_identity_in_eval_and_drops_whole_points_in_training():
+    from pointworld.model.ptv3 import DropPath
+
+    x = torch.randn(2000, 4) + 3.0
+    dp = DropPath(0.25).eval()
+    assert torch.equal(dp(x), x)
+    dp.train()
+    torch.manual_seed(0)
+    y = dp(x)
+    dropped = (y == 0).all(dim=1)
+    kept = ~dropped
+    assert 0.2 < dropped.float().mean() < 0.3  # about the rate, whole rows at a time
+    torch.testing.assert_close(y[kept], x[kept] / 0.75)  # survivors rescaled: the expectation is unchanged

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -64,3 +65,13 @@ def test_sparse_conv_gradients_match_dense():
     y = F.conv3d(vol, dense_weight(conv), conv.bias.detach(), padding=1)[0][:, grid[:, 0], grid[:, 1], grid[:, 2]]
     y.square().sum().backward()
     torch.testing.assert_close(x.grad, xd.grad, rtol=1e-4, atol=1e-5)
+
+
+def test_clip_indices_beyond_the_hash_range_are_refused_not_merged():
+    grid = torch.tensor([[1, 1, 1], [1, 1, 1]])
+    # clips 0 and 1023 at the same voxel stay apart (the highest clip index the hash holds) ...
+    nbr = build_neighbours(grid, torch.tensor([0, 1023]))
+    assert nbr.num_voxels == 2
+    # ... clip 1024 would wrap onto clip 0's keys: a clear error instead of a silent cross-clip conv
+    with pytest.raises(ValueError, match="batch: clip indices"):
+        build_neighbours(grid, torch.tensor([0, 1024]))

@@ -99,3 +99,56 @@ def test_kill_9_then_rerun_gives_the_uninterrupted_result(shard_dir, tmp_path, c
     b = load_checkpoint(run / "model.safetensors")[0]
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_eval_cli_reads_the_inference_checkpoint_format(shard_dir, tmp_path, capsys):
+    """`pointworld eval` takes the folder save_model writes (the shipped checkpoint), not only run folders."""
+    import dataclasses
+
+    import torch
+
+    from pointworld.config import model_preset
+    from pointworld.model.inference import save_model
+    from pointworld.model.pointworld import PointWorldModel
+    from pointworld.train.models import load_trained_model
+
+    torch.manual_seed(0)
+    model = PointWorldModel(dataclasses.replace(model_preset("tiny"), horizon=3)).eval()
+    folder = save_model(model, tmp_path / "shipped")
+    loaded, meta = load_trained_model(folder)
+    assert meta["model"]["name"] == "pointworld" and meta["step"] is None
+    for name, value in model.state_dict().items():
+        assert torch.equal(loaded.state_dict()[name], value), name
+    assert main(["eval", "--checkpoint", str(folder), "--data", str(shard_dir), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["model"] == "pointworld" and result["num_clips"] == 4
+
+
+@pytest.mark.parametrize("argv", [["--max-clips", "0"], ["--move-threshold", "-0.01"], ["--window", "0"]])
+def test_eval_cli_names_the_bad_flag(shard_dir, capsys, argv):
+    assert main(["eval", "--data", str(shard_dir), "--baselines", "zero_motion", *argv]) == 2
+    assert argv[0] in capsys.readouterr().err
+
+
+def test_eval_cli_num_cameras_must_be_a_count_or_random(shard_dir, capsys):
+    with pytest.raises(SystemExit) as exc:  # argparse's own usage error, naming the flag
+        main(["eval", "--data", str(shard_dir), "--baselines", "zero_motion", "--num-cameras", "two"])
+    assert exc.value.code == 2 and "--num-cameras" in capsys.readouterr().err
+
+
+def test_eval_cli_refuses_an_empty_data_folder(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    with ShardWriter(tmp_path / "empty", max_clips_per_shard=2):
+        pass
+    assert main(["eval", "--data", str(tmp_path / "empty"), "--baselines", "zero_motion"]) == 2
+    assert "no evaluation clips" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--lr", "0"], ["--grad-clip", "-1"], ["--weight-decay", "-0.1"],
+                                  ["--warmup-steps", "-1"]])
+def test_train_cli_names_the_bad_flag(shard_dir, tmp_path, capsys, argv):
+    code = main(["train", "--model", "gbnd", "--data", str(shard_dir), "--out", str(tmp_path / "r"), *argv])
+    assert code == 2
+    assert argv[0] in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+

@@ -198,3 +198,45 @@ def test_camera_count_transform_picks_views():
     assert len(picked) == 1 and picked[0] in names
     with pytest.raises(ValueError, match="num_cameras"):
         CameraCountTransform(None, 0)
+
+
+_PW = dict(horizon=3, enc_depths=(1, 1), enc_channels=(8, 16), enc_heads=(2, 2), enc_strides=(1, 2),
+           enc_patch_size=(32, 32), dec_depths=(1,), dec_channels=(8,), dec_heads=(2,), dec_patch_size=(32,),
+           drop_path=0.0)  # fmt: skip
+
+
+def _ddp_pointworld_worker(rank: int, world: int, port: int, out: str) -> None:
+    from pointworld.config import ModelConfig
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
+                      LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    try:
+        Trainer(_PW_CFG, out, _mixed_source(), model_cfg=ModelConfig(**_PW), progress=False, device="cpu").run()
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+_PW_CFG = _cfg(model="pointworld", steps=2, batch_size=4, domain_weights=(), normalization_clips=4)
+
+
+def test_two_process_pointworld_training_equals_one_process(tmp_path):
+    # PointWorld adds two things GBND lacks: input statistics fitted at the start (each rank reads half of
+    # the clips; the sums are reduced) and random order shuffling per stage (the same draw on every rank).
+    from pointworld.config import ModelConfig
+
+    assert ModelConfig(**_PW).shuffle_orders
+    Trainer(_PW_CFG, tmp_path / "one", _mixed_source(), model_cfg=ModelConfig(**_PW), progress=False,
+            device="cpu").run()
+    mp.spawn(_ddp_pointworld_worker, args=(2, _free_port(), str(tmp_path / "two")), nprocs=2, join=True)
+    a, b = _params(tmp_path / "one" / "model.safetensors"), _params(tmp_path / "two" / "model.safetensors")
+    assert not torch.equal(a["scene_std"], torch.ones_like(a["scene_std"]))
+    # atol 1e-5: attention key biases get zero gradient up to float noise, which Adam's normalised step
+    # turns into updates of up to ~lr (1e-4) whose sign is noise; every other parameter agrees to 1e-6.
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=1e-5)
+    losses = []
+    for run in ("one", "two"):
+        with open(tmp_path / run / "log.csv") as f:
+            losses.append([float(r["loss"]) for r in csv.DictReader(f)])
+    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-5)  # the same forward passes, step by step

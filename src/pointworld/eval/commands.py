@@ -19,6 +19,7 @@ import torch
 
 from pointworld.config import EvalConfig
 from pointworld.reporting import emit
+from pointworld.train.commands import camera_count
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter-cache", help="folder of cached expert low-confidence voxel sets (built if absent)")
     p.add_argument("--window", type=int, default=None,
                    help="sliding-window inference: keep W steps per model call (A.2); default chunked")
-    p.add_argument("--num-cameras", default=None, help="evaluate with the first K cameras of each clip (A.3)")
+    p.add_argument("--num-cameras", type=camera_count, default=None,
+                   help="evaluate with the first K cameras of each clip, or 'random' (A.3)")
     p.add_argument("--max-clips", type=int, default=None)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--move-threshold", type=float, default=d.move_threshold)
@@ -55,10 +57,7 @@ def _baseline_names(text: str) -> list[str]:
 def _clips(args: argparse.Namespace):
     from pointworld.train.commands import open_shards
 
-    count: Any = None
-    if args.num_cameras is not None:
-        count = args.num_cameras if args.num_cameras == "random" else int(args.num_cameras)
-    return iter(open_shards(args.data, train=False, seed=0, num_cameras=count, augment=False))
+    return iter(open_shards(args.data, train=False, seed=0, num_cameras=args.num_cameras, augment=False))
 
 
 def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.device):
@@ -92,6 +91,14 @@ def run_eval(args: argparse.Namespace) -> int:
 
     if args.batch_size < 1:
         raise ValueError(f"--batch-size: must be at least 1, got {args.batch_size}")
+    if args.max_clips is not None and args.max_clips < 1:
+        raise ValueError(f"--max-clips: must be at least 1, got {args.max_clips}")
+    if not args.move_threshold >= 0:
+        raise ValueError(f"--move-threshold: must be a non-negative distance in metres, got {args.move_threshold}")
+    if not args.gripper_radius > 0:
+        raise ValueError(f"--gripper-radius: must be a positive distance in metres, got {args.gripper_radius}")
+    if args.window is not None and args.window < 1:
+        raise ValueError(f"--window: must be at least 1, got {args.window}")
     cfg = EvalConfig(move_threshold=args.move_threshold, gripper_follow_radius=args.gripper_radius,
                      batch_size=args.batch_size)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -115,6 +122,8 @@ def run_eval(args: argparse.Namespace) -> int:
 
     results = evaluate_models(models, _clips(args), cfg, device, max_clips=args.max_clips,
                               expert_filter=expert_filter, strategies=strategies)
+    if next(iter(results.values()))["num_clips"] == 0:
+        raise ValueError(f"--data {args.data}: no evaluation clips (make some with `pointworld sim generate`)")
     out: dict[str, Any] = {"data": str(args.data), **info}
     if "model" in results:
         out.update(results.pop("model"))

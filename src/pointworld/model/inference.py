@@ -23,6 +23,7 @@ import torch
 
 from pointworld.atomic import atomic_write_bytes, atomic_write_text
 from pointworld.config import ModelConfig
+from pointworld.config import config_from_dict as dataclass_from_dict
 from pointworld.data.collate import collate_clips
 from pointworld.model.pointworld import PointWorldModel
 from pointworld.types import FlowClip, PackedBatch, RobotFlows, SceneState
@@ -38,12 +39,7 @@ def config_to_dict(cfg: ModelConfig) -> dict[str, Any]:
 
 def config_from_dict(data: dict[str, Any]) -> ModelConfig:
     """Inverse of config_to_dict; unknown keys raise ValueError (a checkpoint from another version)."""
-    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(f"model config: unknown keys {unknown}")
-    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-    return ModelConfig(**kwargs)
+    return dataclass_from_dict(ModelConfig, data)
 
 
 def save_model(model: PointWorldModel, path: str | os.PathLike) -> Path:
@@ -59,14 +55,23 @@ def save_model(model: PointWorldModel, path: str | os.PathLike) -> Path:
     return folder
 
 
-def _weights_file(path: Path) -> Path:
-    """model.safetensors of a folder, else the newest training checkpoint under folder/checkpoints."""
+def weights_file(path: str | os.PathLike) -> Path:
+    """The weights file a checkpoint path names: a file itself; for a folder its model.safetensors, else the
+    newest training checkpoint under folder/checkpoints (train/checkpoint.py's step_XXXXXXXX names).
+
+    FileNotFoundError when there is none.
+    """
+    path = Path(path)
     if not path.is_dir():
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint: no such file or folder {path}")
         return path
     if (path / WEIGHTS_FILE).is_file():
         return path / WEIGHTS_FILE
-    steps = sorted((path / "checkpoints").glob("step_*.safetensors"))
-    return steps[-1] if steps else path / WEIGHTS_FILE
+    steps = sorted((path / "checkpoints").glob("step_[0-9]*.safetensors"))
+    if not steps:
+        raise FileNotFoundError(f"checkpoint: no {WEIGHTS_FILE} (or checkpoints/step_*.safetensors) in {path}")
+    return steps[-1]
 
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> PointWorldModel:
@@ -78,9 +83,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
     from safetensors import safe_open
     from safetensors.torch import load_file
 
-    weights = _weights_file(Path(path))
-    if not weights.is_file():
-        raise FileNotFoundError(f"checkpoint: no {WEIGHTS_FILE} (or checkpoints/step_*.safetensors) at {path}")
+    weights = weights_file(path)
     with safe_open(str(weights), framework="pt") as f:
         meta = f.metadata() or {}
     prefix = ""

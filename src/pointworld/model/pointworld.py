@@ -12,7 +12,7 @@ weights in the checkpoint); `fit_normalization` estimates them from batches.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import torch
 from torch import nn
@@ -62,9 +62,10 @@ def validate_batch(batch: PackedBatch, horizon: int) -> None:
         raise ValueError(
             f"gripper_openness: expected ({so.numel() - 1}, {T}), got {tuple(batch.gripper_openness.shape)}"
         )
-    for name in ("scene_points", "scene_colors", "scene_normals", "robot_positions", "robot_normals"):
+    for name in ("scene_points", "scene_colors", "scene_normals", "robot_positions", "robot_normals",
+                 "robot_openness", "gripper_openness", "scene_features"):  # fmt: skip
         value = getattr(batch, name)
-        if not bool(torch.isfinite(value).all()):
+        if value is not None and not bool(torch.isfinite(value).all()):
             raise ValueError(f"{name}: contains NaN or inf values")
 
 
@@ -157,42 +158,52 @@ class PointWorldModel(nn.Module):
 
     # ------------------------------------------------------------------------------------------
     @torch.no_grad()
-    def fit_normalization(self, batches: Iterable[PackedBatch]) -> dict[str, int]:
+    def fit_normalization(
+        self, batches: Iterable[PackedBatch], reduce: Callable[[torch.Tensor], torch.Tensor] | None = None
+    ) -> dict[str, int]:
         """Set the input mean/std buffers (and the displacement scale) from dataset batches.
 
         Channels with (near) zero spread keep std 1, so a constant channel is only centred. The
         displacement scale is the RMS of visible ground-truth displacements (if batches carry them).
-        Returns counts of the points used.
+        reduce: sums the float64 vector of sufficient statistics (counts, sums, sums of squares) over
+        processes, e.g. an all_reduce under DDP, so that every process sets the statistics of all
+        processes' batches together (as one process fitting on the union would). Returns counts of the
+        points used (over all processes).
         """
-        sums: dict[str, list[torch.Tensor]] = {"scene": [], "robot": []}
-        disp_sq, disp_n = torch.zeros((), dtype=torch.float64), 0
+        T = self.cfg.horizon + 1
+        ds = SCENE_FEATURE_DIM(T)
+        scene = torch.zeros(3, ds, dtype=torch.float64)  # rows: count, sum, sum of squares
+        robot = torch.zeros(3, ROBOT_FEATURE_DIM, dtype=torch.float64)
+        disp = torch.zeros(2, dtype=torch.float64)  # sum of squared displacement components, their count
         for batch in batches:
             validate_batch(batch, self.cfg.horizon)
             scene_feat, robot_feat = _features(batch)
-            for key, f in (("scene", scene_feat), ("robot", robot_feat.reshape(-1, robot_feat.shape[-1]))):
+            for acc, f in ((scene, scene_feat), (robot, robot_feat.reshape(-1, robot_feat.shape[-1]))):
                 f = f.double()
-                sums[key].append(torch.stack([f.new_tensor(float(f.shape[0])).expand(f.shape[1]),
-                                              f.sum(0), (f * f).sum(0)]))  # fmt: skip
+                acc += torch.stack([f.new_full(f.shape[1:], f.shape[0]), f.sum(0), (f * f).sum(0)]).cpu()
             if batch.future_positions is not None:
                 d = batch.future_positions - batch.scene_points[None]  # (H, N, 3)
                 vis = batch.visibility
                 if vis is None:
                     vis = torch.ones(d.shape[:2], dtype=torch.bool, device=d.device)
-                disp_sq += (d.double() ** 2).sum(-1)[vis].sum().cpu()
-                disp_n += int(vis.sum()) * 3
-        if not sums["scene"]:
+                disp[0] += (d.double() ** 2).sum(-1)[vis].sum().cpu()
+                disp[1] += int(vis.sum()) * 3
+        stats = torch.cat([scene.flatten(), robot.flatten(), disp])
+        if reduce is not None:
+            stats = reduce(stats).to(torch.float64).cpu()
+        scene, robot = stats[: 3 * ds].view(3, ds), stats[3 * ds : -2].view(3, ROBOT_FEATURE_DIM)
+        disp_sq, disp_n = stats[-2], stats[-1]
+        if float(scene[0, 0]) == 0:
             raise ValueError("fit_normalization: no batches given")
-        for key in ("scene", "robot"):
-            count, total, total_sq = torch.stack(sums[key]).sum(0)
-            mean = total / count
-            std = (total_sq / count - mean * mean).clamp_min(0).sqrt()
+        for key, (count, total, total_sq) in (("scene", scene), ("robot", robot)):
+            mean = total / count.clamp_min(1)
+            std = (total_sq / count.clamp_min(1) - mean * mean).clamp_min(0).sqrt()
             std = torch.where(std > 1e-6, std, torch.ones_like(std))
             getattr(self, f"{key}_mean").copy_(mean.float())
             getattr(self, f"{key}_std").copy_(std.float())
-        if disp_n:
+        if float(disp_n) > 0:
             self.displacement_scale.fill_(max(float((disp_sq / disp_n).sqrt()), 1e-4))
-        return {"scene_points": int(torch.stack(sums["scene"]).sum(0)[0, 0]),
-                "robot_points": int(torch.stack(sums["robot"]).sum(0)[0, 0])}  # fmt: skip
+        return {"scene_points": int(scene[0, 0]), "robot_points": int(robot[0, 0])}
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -30,6 +30,7 @@ from torch import nn
 OFFSETS = torch.tensor(list(itertools.product((-1, 0, 1), repeat=3)), dtype=torch.int64)  # (27, 3)
 CENTRE = 13
 _AXIS_BITS = 18  # coordinates + 1 must fit in 18 bits; the clip index takes the bits above 54
+MAX_CLIPS = 1 << (64 - 3 * _AXIS_BITS)  # 10 bits of clip index: more would wrap around and merge clips
 
 
 def voxel_keys(grid: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
@@ -65,6 +66,8 @@ def build_neighbours(grid: torch.Tensor, batch: torch.Tensor) -> VoxelNeighbours
     """Voxel hash of a packed cloud. grid: (N, 3) int64 coords in [0, 2^18 - 2); batch: (N,) clip index."""
     if grid.numel() and (int(grid.min()) < 0 or int(grid.max()) >= (1 << _AXIS_BITS) - 2):
         raise ValueError(f"grid: voxel coordinates must lie in [0, {(1 << _AXIS_BITS) - 2})")
+    if batch.numel() and (int(batch.min()) < 0 or int(batch.max()) >= MAX_CLIPS):
+        raise ValueError(f"batch: clip indices must lie in [0, {MAX_CLIPS}) (split larger batches)")
     keys = voxel_keys(grid.long(), batch)
     unique_keys, point_voxel = torch.unique(keys, sorted=True, return_inverse=True)
     m = unique_keys.numel()

@@ -19,7 +19,8 @@ from pointworld.train.models import MODEL_NAMES
 from pointworld.train.rollout import ROLLOUTS
 
 
-def _camera_count(value: str) -> int | str:
+def camera_count(value: str) -> int | str:
+    """argparse type of --num-cameras: a positive integer or 'random'."""
     if value == "random":
         return value
     try:
@@ -59,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gbnd-rounds", type=int, default=g.rounds, help="GBND baseline: message-passing rounds")
     p.add_argument("--rollout", choices=ROLLOUTS, default=d.rollout, help="A.2 training rollout")
     p.add_argument("--self-feeding-warmup", type=int, default=d.self_feeding_warmup)
-    p.add_argument("--num-cameras", type=_camera_count, default=None,
+    p.add_argument("--num-cameras", type=camera_count, default=None,
                    help="fuse this many cameras per clip, or 'random' (A.3); default all")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
     p.add_argument("--no-amp", action="store_true", help="disable bf16 autocast on GPU")
@@ -73,6 +74,16 @@ def _config(args: argparse.Namespace) -> TrainConfig:
     for name in ("steps", "batch_size", "log_every", "checkpoint_every", "keep_checkpoints"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be at least 1, got {getattr(args, name)}")
+    for name in ("warmup_steps", "eval_every", "workers", "self_feeding_warmup"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"--{name.replace('_', '-')}: must be non-negative, got {getattr(args, name)}")
+    for name in ("lr", "grad_clip"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: must be positive, got {getattr(args, name)}")
+    if not args.weight_decay >= 0:
+        raise ValueError(f"--weight-decay: must be non-negative, got {args.weight_decay}")
+    if args.eval_max_clips < 1:
+        raise ValueError(f"--eval-max-clips: must be at least 1, got {args.eval_max_clips}")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
         raise ValueError(f"--domain-weights: need one weight per --data folder ({len(args.data)})")
     return TrainConfig(

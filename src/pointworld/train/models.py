@@ -13,32 +13,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from pointworld.config import GBNDConfig
+from pointworld.config import GBNDConfig, config_from_dict, model_preset
 
 MODEL_NAMES: tuple[str, ...] = ("pointworld", "gbnd")
-
-
-def _tuples(value: Any) -> Any:
-    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
-
-
-def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Rebuild a (possibly nested) frozen dataclass config from dataclasses.asdict output."""
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(data) - set(names)
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown fields {sorted(unknown)}")
-    kwargs = {}
-    for name, value in data.items():
-        f = names[name]
-        default = f.default if f.default is not dataclasses.MISSING else None
-        if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-            default = f.default_factory()  # type: ignore[misc]
-        if dataclasses.is_dataclass(default) and isinstance(value, dict):
-            kwargs[name] = config_from_dict(type(default), value)
-        else:
-            kwargs[name] = _tuples(value)
-    return cls(**kwargs)
 
 
 def default_model_config(name: str, preset: str = "tiny", horizon: int = 10) -> Any:
@@ -46,11 +23,7 @@ def default_model_config(name: str, preset: str = "tiny", horizon: int = 10) -> 
     if name == "gbnd":
         return GBNDConfig(horizon=horizon)
     if name == "pointworld":
-        from pointworld.config import MODEL_PRESETS  # the MODEL helper's section
-
-        if preset not in MODEL_PRESETS:
-            raise ValueError(f"preset: expected one of {sorted(MODEL_PRESETS)}, got {preset!r}")
-        cfg = MODEL_PRESETS[preset]
+        cfg = model_preset(preset)
         if getattr(cfg, "horizon", horizon) != horizon:
             cfg = dataclasses.replace(cfg, horizon=horizon)
         return cfg
@@ -92,26 +65,31 @@ def rebuild_model(spec: dict[str, Any]) -> nn.Module:
 
 def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint file, or a run folder (its model.safetensors, else its newest training checkpoint)."""
-    from pointworld.train.checkpoint import latest_checkpoint
+    from pointworld.model.inference import weights_file
 
-    path = Path(path)
-    if path.is_dir():
-        if (path / "model.safetensors").is_file():
-            return path / "model.safetensors"
-        latest = latest_checkpoint(path / "checkpoints")
-        if latest is None:
-            raise FileNotFoundError(f"checkpoint: run folder {path} has no model.safetensors or checkpoints/")
-        return latest
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: no such file or folder {path}")
-    return path
+    return weights_file(path)
 
 
 def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict[str, Any]]:
-    """(model in eval mode on `device`, checkpoint meta) from a checkpoint file or run folder."""
+    """(model in eval mode on `device`, checkpoint meta) from a checkpoint file or run folder.
+
+    Reads training checkpoints (pointworld.train.checkpoint) and the inference format that
+    pointworld.model.inference.save_model writes (the shipped checkpoint); for the latter meta holds only
+    'model' (the spec) and 'step' (None).
+    """
+    from safetensors import safe_open
+
     from pointworld.train.checkpoint import load_checkpoint
 
-    model_state, _, meta = load_checkpoint(resolve_checkpoint(path))
+    file = resolve_checkpoint(path)
+    with safe_open(str(file), framework="pt") as f:
+        header = f.metadata() or {}
+    if "pointworld" not in header and "model_config" in header:
+        from pointworld.model.inference import load_model
+
+        model = load_model(file, device)
+        return model, {"model": model_spec("pointworld", model.cfg), "step": None}
+    model_state, _, meta = load_checkpoint(file)
     model = rebuild_model(meta["model"])
     model.load_state_dict(model_state)
     return model.to(device).eval(), meta

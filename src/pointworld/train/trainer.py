@@ -8,9 +8,13 @@ A run folder holds:
     tensorboard/                    event files, only when torch.utils.tensorboard imports
     model.safetensors               the final weights + config (no optimiser), for eval / demo / shipping
 
+Optimiser: AdamW with the tables' single weight decay (1e-2) on every trainable parameter, norms and
+biases included (Tables 3 and 5 name no exclusions); gradients are clipped to a global l2 norm of
+`grad_clip` (5) after DDP has averaged them.
+
 Exact resume: a checkpoint stores the model, AdamW state, the step (the schedule is a function of it),
 each process's data position and domain-sampling RNG, and torch RNG states; the per-step torch seed is a
-function of (seed, step, rank). Restarting the same command after `kill -9` continues from the newest
+function of (seed, step). Restarting the same command after `kill -9` continues from the newest
 checkpoint and ends with the same parameters as an uninterrupted run.
 """
 
@@ -230,8 +234,10 @@ class Trainer:
         lr = learning_rate(self.step, cfg.lr, cfg.steps, cfg.warmup_steps, cfg.min_lr_ratio)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        # Per-step seed: randomness inside the model (DropPath, ...) is a function of (seed, step, rank).
-        torch.manual_seed(cfg.seed * 1_000_003 + self.step * 7919 + self.info.rank)
+        # Per-step seed: randomness inside the model (order shuffling, DropPath) is a function of (seed, step)
+        # alone. Not of the rank: every rank must draw the same order permutation as one process would for
+        # the whole global batch, or W processes would not train as one (DDP equivalence).
+        torch.manual_seed(cfg.seed * 1_000_003 + self.step * 7919)
         batch = collate_clips(self.data.next_clips(self.local_batch)).to(self.info.device, non_blocking=True)
         use_amp = cfg.amp and self.info.device.type == "cuda"
         with torch.autocast(device_type=self.info.device.type, dtype=torch.bfloat16, enabled=use_amp):
@@ -268,12 +274,19 @@ class Trainer:
 
     def _fit_normalization(self) -> None:
         """Fit the model's input statistics (PointWorldModel.fit_normalization) on the first clips of each
-        source, read through fresh iterators so the training streams' positions are untouched. Under DDP the
-        statistics of rank 0 are the ones used: DDP broadcasts its buffers at every forward."""
+        source, read through fresh iterators so the training streams' positions are untouched.
+
+        Under DDP each rank reads the first normalization_clips / (sources · W) clips of its share and the
+        statistics are summed over ranks; sources deal clips to ranks round-robin, so when W divides the
+        per-source count every rank sets exactly the statistics one process would fit on its first clips.
+        A fresh run() always calls this, replacing statistics set on the model beforehand; to keep your own,
+        train with normalization_clips = 0.
+        """
         fit = getattr(self.model, "fit_normalization", None)
         if fit is None or self.cfg.normalization_clips <= 0:
             return
-        per_source = max(1, self.cfg.normalization_clips // len(self.data.streams))
+        world = self.info.world_size
+        per_source = max(1, self.cfg.normalization_clips // len(self.data.streams) // world)
         clips: list[FlowClip] = []
         for stream in self.data.streams:
             if hasattr(stream.source, "set_epoch"):
@@ -283,7 +296,13 @@ class Trainer:
                     break
                 clips.append(clip)
         size = max(1, self.local_batch)
-        fit([collate_clips(clips[i : i + size]).to(self.info.device) for i in range(0, len(clips), size)])
+        batches = [collate_clips(clips[i : i + size]).to(self.info.device) for i in range(0, len(clips), size)]
+        fit(batches, reduce=self._sum_over_processes if self.info.distributed else None)
+
+    def _sum_over_processes(self, values: torch.Tensor) -> torch.Tensor:
+        out = values.to(self.info.device)  # NCCL reduces device tensors only
+        dist.all_reduce(out)
+        return out
 
     def run(self) -> dict[str, Any]:
         """Train to cfg.steps (resuming if the run folder has a checkpoint). Returns a summary dict."""
