@@ -11,12 +11,13 @@ from pointworld.robots import assets, get_embodiment
 from pointworld.sim import gripper as G
 from pointworld.sim import objects
 from pointworld.sim.cameras import SceneRenderer
-from pointworld.sim.clip import ClipConfig, camera_flows, indicators_from_recording
-from pointworld.sim.filtering import equation_1
+from pointworld.sim.clip import ClipConfig, camera_flows, indicators_from_recording, sees_objects
+from pointworld.sim.filtering import equation_1, reject_reason
 from pointworld.sim.flows import flex_surface_triangles
 from pointworld.sim.record import NUM_FRAMES, simulate
 from pointworld.sim.scene import GRIPPER_PREFIX, IMAGE_HEIGHT, IMAGE_WIDTH, add_table, base_spec, finish_scene
 from pointworld.sim.scripts import Plan, Waypoint
+from pointworld.types import CameraFlows
 
 CFG = ClipConfig(pixel_stride=2)
 
@@ -48,13 +49,18 @@ def _box_sdf(q, half):
     return np.linalg.norm(np.maximum(d, 0), axis=-1) + np.minimum(d.max(-1), 0)
 
 
-@pytest.fixture(scope="module")
-def pushed_box():
-    rng = np.random.default_rng(7)
+def _box_scene(seed, xy, yaw, category):
+    """A table with one box (body and ObjectInfo named 'box') at table position `xy`, three cameras, gripper."""
+    rng = np.random.default_rng(seed)
     spec = base_spec()
     add_table(spec, rng)
-    box = objects.add_rigid(spec, "box", "box", np.array([0.0, 0.0]), 0.0, 0.3, rng)
-    scene = finish_scene(spec, [box], "rigid", rng)
+    box = objects.add_rigid(spec, "box", "box", np.asarray(xy, float), 0.0, yaw, rng)
+    return finish_scene(spec, [box], category, rng), box
+
+
+@pytest.fixture(scope="module")
+def pushed_box():
+    scene, box = _box_scene(7, [0.0, 0.0], 0.3, "rigid")
     z = 0.012 + 0.022  # fingertips 1.2 cm above the table
     quat = G.top_down_quat(0.0)
     plan = _plan("push", [(-0.2, [-0.13, 0.01, z]), (0.0, [-0.13, 0.01, z]), (0.9, [0.06, 0.01, z])], quat,
@@ -88,6 +94,23 @@ def test_robot_points_never_enter_the_scene_cloud(pushed_box):
         assert (keys >= 0).all()
         # The gripper is visible in the images, so it was removed rather than absent.
     assert any(np.isin(c.view.segmentation, scene.gripper_bodies).any() for c in cams)
+
+
+def _subset(cam, keep):
+    """The camera's flows restricted to the points `keep` (N,) bool."""
+    return CameraFlows(cam.view, cam.flows[:, keep], cam.colors[keep], cam.normals[keep], cam.visibility[:, keep],
+                       cam.depth_valid[keep])
+
+
+def test_cameras_that_show_only_the_table_are_discarded(pushed_box):
+    scene, _, _, cams = pushed_box
+    table = scene.model.body("table").id
+    only_table = tuple(_subset(c, _pixel_keys(c) == table) for c in cams)
+    assert all(len(c.colors) > 100 for c in only_table)
+    assert sees_objects(scene, tuple(cams))
+    assert not sees_objects(scene, only_table)
+    # One camera seeing the box is enough.
+    assert sees_objects(scene, only_table[:2] + (cams[2],))
 
 
 def test_push_clip_passes_equation_1_and_robot_fk_matches_simulation(pushed_box):
@@ -159,11 +182,7 @@ def test_flex_points_follow_the_lifted_cloth():
 
 
 def test_visibility_turns_false_when_the_gripper_occludes_points():
-    rng = np.random.default_rng(11)
-    spec = base_spec()
-    add_table(spec, rng)
-    box = objects.add_rigid(spec, "box", "box", np.array([0.05, 0.0]), 0.0, 0.0, rng)
-    scene = finish_scene(spec, [box], "negative", rng)
+    scene, box = _box_scene(11, [0.05, 0.0], 0.0, "negative")
     head = scene.cameras.index("head")
     cam_pos = scene.data.cam_xpos[scene.model.camera("head").id].copy()
     top = box.pos + [0, 0, box.half_height]
@@ -195,3 +214,28 @@ def test_visibility_turns_false_when_the_gripper_occludes_points():
     assert far.sum() > 100 and cam.visibility[-1, far].mean() > 0.95
     # Nothing in the scene moved: the flows are static while visibility changed.
     assert np.abs(cam.flows[-1] - cam.flows[0]).max() < 0.002
+
+
+def test_a_simulation_blow_up_that_mujoco_resets_marks_the_clip_unstable():
+    # A huge velocity makes MuJoCo warn and silently reset the whole state to the model's initial one: the
+    # recorded frames then look calm (no NaN, no jump between frames), so only the warning can tell.
+    scene, _ = _box_scene(5, [0.0, 0.0], 0.0, "negative")
+    box_dof = int(scene.model.jnt_dofadr[scene.model.body("box").jntadr[0]])
+    scene.data.qvel[box_dof] = 1e11
+    tcp = np.array([-0.1, 0.0, 0.2])
+    plan = _plan("hover", [(-0.1, tcp), (0.0, tcp), (0.9, tcp + [0.15, 0.0, 0.0])], G.top_down_quat(0.0),
+                 [1.0, 1.0, 1.0])
+    renderer = SceneRenderer(scene.model, IMAGE_WIDTH, IMAGE_HEIGHT)
+    warnings: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(warnings.append)  # collect instead of printing and writing MUJOCO_LOG.TXT
+    try:
+        rec = simulate(scene, plan, renderer)
+    finally:
+        mujoco.set_mju_user_warning(previous)
+        renderer.close()
+    assert any("QVEL" in w for w in warnings)
+    assert np.isfinite(rec.body_pos).all() and np.isfinite(rec.flex_vert).all()
+    assert rec.unstable
+    ind = indicators_from_recording(scene, rec, CFG.filter)
+    assert ind.unstable and reject_reason(ind) == "unstable"

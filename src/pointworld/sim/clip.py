@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from pointworld.geometry.cameras import unproject_depth
+from pointworld.geometry.cameras import nearest_pixel, project_points, unproject_depth
+from pointworld.geometry.se3 import quat_to_matrix
 from pointworld.sim import filtering
 from pointworld.sim.cameras import SceneRenderer
 from pointworld.sim.flows import (
@@ -41,6 +42,8 @@ from pointworld.types import CameraFlows, RawClip, RGBDView, RobotTrajectory
 EMBODIMENT = "free_2f85"
 MOVING_THRESHOLD = 0.01
 """A point 'moves' if it gets farther than this (m) from its t = 0 position during the clip."""
+TIME_BUCKETS: tuple[str, ...] = ("physics", "rendering", "flows", "other")
+"""Where a clip's time goes; 'other' is scene building, planning, the filter and packing the clip."""
 # Category cycle over clip indices: every category appears in every 10 consecutive clips.
 CATEGORY_CYCLE: tuple[str, ...] = (
     "rigid", "articulated", "deformable", "rigid", "tool", "negative", "rigid", "articulated", "deformable", "negative",
@@ -68,6 +71,7 @@ class ClipResult:
     attempts: int
     rejects: dict[str, int]
     timings: dict[str, float]
+    """Seconds over all attempts in TIME_BUCKETS; together they add up to the time make_clip took."""
     moving_fraction: float
 
 
@@ -117,23 +121,34 @@ def camera_flows(scene: SimScene, rec: Recording, cam: int, cfg: ClipConfig) -> 
                        vis, np.ones(len(pts), dtype=bool))
 
 
+def sees_objects(scene: SimScene, cams: tuple[CameraFlows, ...]) -> bool:
+    """Whether any camera's scene points show something besides the table (A.6.2's candidate check).
+
+    Points sit on their pixel centres at t = 0, so the frame-0 segmentation at their projection tells
+    what each one shows.
+    """
+    table = scene.model.body("table").id
+    for cam in cams:
+        if not len(cam.colors):
+            continue
+        uv, _ = project_points(cam.flows[0].astype(np.float64), cam.view.intrinsics, cam.view.T_world_cam)
+        col, row = nearest_pixel(uv, cam.view.intrinsics)
+        if np.any(cam.view.segmentation[row, col] != table):
+            return True
+    return False
+
+
 def indicators_from_recording(scene: SimScene, rec: Recording, cfg: filtering.FilterConfig) -> filtering.Indicators:
     """Equation-1 indicators of a recording (movable bodies = bodies with joints outside the gripper)."""
     m = scene.model
     movable = sorted({int(m.jnt_bodyid[j]) for j in range(m.njnt)} - set(scene.gripper_bodies.tolist()))
     q = rec.gripper_qpos
-    ee_mat = np.stack([_quat_mat(x) for x in q[:, 3:7]])
+    ee_mat = quat_to_matrix(q[:, 3:7])  # (T, 3, 3)
     return filtering.compute_indicators(
         rec.body_pos[:, movable], rec.body_mat[:, movable], rec.flex_vert, q[:, :3], ee_mat,
         gripper_openness(q)[:, 0], q[:, 7:], rec.palm_contact, rec.finger_contact, rec.max_penetration,
         rec.unstable, FRAME_DT, cfg,
     )
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, q / np.linalg.norm(q))
-    return R.reshape(3, 3)
 
 
 def attempt_clip(seed: int, clip_index: int, attempt: int, category: str, cfg: ClipConfig):
@@ -143,7 +158,7 @@ def attempt_clip(seed: int, clip_index: int, attempt: int, category: str, cfg: C
     try:
         plan = make_plan(scene, rng)
     except MissingTarget:
-        return None, "scene_without_target", dict(physics=0.0, rendering=0.0, flows=0.0), 0.0
+        return None, "scene_without_target", {}, 0.0
     renderer = SceneRenderer(scene.model, IMAGE_WIDTH, IMAGE_HEIGHT)
     try:
         rec = simulate(scene, plan, renderer)
@@ -157,10 +172,13 @@ def attempt_clip(seed: int, clip_index: int, attempt: int, category: str, cfg: C
     if reason is None and category != "negative" and not ind.M_o:
         reason = "interaction_moved_nothing"  # the script missed: not the clip its category promises
     if reason is not None:
-        timings["flows"] = 0.0
         return None, reason, timings, 0.0
     tic = time.perf_counter()
     cams = tuple(camera_flows(scene, rec, i, cfg) for i in range(len(scene.cameras)))
+    if not sees_objects(scene, cams):
+        # A.6.2: a window whose cameras all show nothing but the table (and the robot) is discarded.
+        timings["flows"] = time.perf_counter() - tic
+        return None, "no_visible_objects", timings, 0.0
     disp = np.concatenate([np.linalg.norm(c.flows - c.flows[:1], axis=-1).max(0) for c in cams])
     moving = float((disp > MOVING_THRESHOLD).mean()) if disp.size else 0.0
     timings["flows"] = time.perf_counter() - tic
@@ -189,11 +207,16 @@ def make_clip(seed: int, clip_index: int, category: str | None = None, cfg: Clip
     if category not in CATEGORIES:
         raise ValueError(f"category: expected one of {CATEGORIES}, got {category!r}")
     rejects: dict[str, int] = {}
-    totals = dict(physics=0.0, rendering=0.0, flows=0.0)
+    totals = {k: 0.0 for k in TIME_BUCKETS}
     for attempt in range(cfg.max_attempts):
+        tic = time.perf_counter()
         clip, reason, timings, moving = attempt_clip(seed, clip_index, attempt, category, cfg)
-        for k in totals:
+        wall = time.perf_counter() - tic
+        measured = 0.0
+        for k in TIME_BUCKETS[:-1]:
             totals[k] += timings.get(k, 0.0)
+            measured += timings.get(k, 0.0)
+        totals["other"] += max(wall - measured, 0.0)
         if clip is not None:
             return ClipResult(clip, attempt + 1, rejects, totals, moving)
         rejects[reason] = rejects.get(reason, 0) + 1

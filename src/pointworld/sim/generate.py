@@ -3,7 +3,9 @@
 Clip i of a run with seed S is `make_clip(S, i)`: its category comes from the index, its random choices
 from (S, i, attempt). Workers (a spawn-context pool) compute clips in any order; the parent writes them
 in index order through ShardWriter, so the shards' bytes depend only on (S, N) and the shard size.
-Resuming skips clip ids already in the manifest; the manifest's `stats` accumulate over runs.
+Resuming skips clip ids already in the manifest; the manifest's `stats` accumulate over runs. An
+interrupted run loses only its unfinished shard, so rerunning it ends with the uninterrupted bytes;
+growing a finished folder to a larger N keeps its shards (the last may be partial) and appends new ones.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from typing import Any
 from tqdm import tqdm
 
 from pointworld.data.shards import ShardWriter
-from pointworld.sim.clip import ClipConfig, ClipResult, clip_id_for, make_clip
+from pointworld.sim.clip import TIME_BUCKETS, ClipConfig, ClipResult, clip_id_for, make_clip
 from pointworld.sim.scene import CATEGORIES
 
 SHARD_PREFIX = "sim"
@@ -38,7 +40,7 @@ def empty_stats() -> dict[str, Any]:
         filter=dict(accepted=0, rejected=0, rejected_by_reason={}),
         points=dict(total=0, moving=0),
         non_negative=dict(clips=0, with_moving_points=0),
-        seconds=dict(physics=0.0, rendering=0.0, flows=0.0),
+        seconds={k: 0.0 for k in TIME_BUCKETS},
         wall_seconds=0.0,
     )
 
@@ -60,8 +62,9 @@ def _update_stats(stats: dict[str, Any], res: ClipResult) -> None:
     if cat != "negative":
         stats["non_negative"]["clips"] += 1
         stats["non_negative"]["with_moving_points"] += int(n_moving >= HAS_MOVING_POINTS)
-    for k in stats["seconds"]:
-        stats["seconds"][k] += float(res.timings.get(k, 0.0))
+    for k, v in res.timings.items():
+        # .get: a folder started by an older version may lack a bucket.
+        stats["seconds"][k] = stats["seconds"].get(k, 0.0) + float(v)
 
 
 def summarize(stats: dict[str, Any], num_clips: int) -> dict[str, Any]:
@@ -109,6 +112,10 @@ def generate(
         raise ValueError(f"num_clips: must be >= 1, got {num_clips}")
     if workers < 0:
         raise ValueError(f"workers: must be >= 0 (0 = in this process), got {workers}")
+    if seed < 0:
+        raise ValueError(f"seed: must be >= 0, got {seed}")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"out: {out} is a file; expected a shard folder (new or to resume)")
     writer = ShardWriter(out, prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD, resume=True)
     stored = writer.existing_clip_ids
     previous_seed = writer.stats.get("seed")
@@ -116,8 +123,10 @@ def generate(
         raise ValueError(f"seed: {out} was generated with seed {previous_seed}, not {seed}; use another folder")
     stats = writer.stats.get("generator") or empty_stats()
     pending = [i for i in range(num_clips) if clip_id_for(seed, i) not in stored]
+    # rate_noinv: always clips/s (tqdm's default flips to s/clip below one clip per second).
     bar = tqdm(total=num_clips, initial=num_clips - len(pending), unit="clip", disable=not progress,
-               desc="sim generate", dynamic_ncols=True)
+               desc="sim generate", dynamic_ncols=True,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_noinv_fmt}]")
     tic = time.perf_counter()
     wall0 = stats["wall_seconds"]
     with writer:

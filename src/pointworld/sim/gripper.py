@@ -11,8 +11,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from pointworld.geometry.se3 import quat_multiply
+from pointworld.geometry.se3 import matrix_to_quat, quat_multiply, quat_to_matrix
 from pointworld.robots import assets
+from pointworld.sim.objects import yaw_quat
 from pointworld.sim.scene import SimScene
 
 _DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz: 180 degrees about x, so the root's +z points down
@@ -20,7 +21,7 @@ _DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz: 180 degrees about x, so the root
 
 def top_down_quat(yaw: float) -> np.ndarray:
     """(4,) wxyz root orientation pointing the fingers down, rotated by `yaw` about world z."""
-    return quat_multiply(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), _DOWN)
+    return quat_multiply(np.array(yaw_quat(yaw)), _DOWN)
 
 
 def quat_from_axes(pointing: np.ndarray, closing: np.ndarray) -> np.ndarray:
@@ -32,9 +33,7 @@ def quat_from_axes(pointing: np.ndarray, closing: np.ndarray) -> np.ndarray:
     y = y - np.dot(y, z) * z
     y /= np.linalg.norm(y)
     R = np.stack([np.cross(y, z), y, z], axis=1)  # columns: root x, y, z in the world
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, R.reshape(-1))
-    return q
+    return matrix_to_quat(R)
 
 
 def closing_axis(yaw: float) -> np.ndarray:
@@ -49,9 +48,7 @@ def yaw_for_closing_axis(direction: np.ndarray) -> float:
 
 def root_from_tcp(tcp: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """Root body position for a grasp-centre position `tcp` (3,) and orientation `quat` (wxyz)."""
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, quat)
-    return np.asarray(tcp, dtype=float) - assets.GRIPPER_TCP_OFFSET * R.reshape(3, 3)[:, 2]
+    return np.asarray(tcp, dtype=float) - assets.GRIPPER_TCP_OFFSET * quat_to_matrix(quat)[:, 2]
 
 
 def openness_to_ctrl(openness: float) -> float:

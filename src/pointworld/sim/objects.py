@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from pointworld.geometry.se3 import rotation_z
+
 GEOM = mujoco.mjtGeom
 
 
@@ -36,6 +38,11 @@ class ObjectInfo:
     extra: dict = field(default_factory=dict)
 
 
+def yaw_quat(yaw: float) -> list[float]:
+    """wxyz quaternion (as a list, for MjSpec) of a rotation by `yaw` radians about world z."""
+    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+
+
 def random_rgba(rng: np.random.Generator) -> list[float]:
     """A saturated random colour, so objects stand out from each other and the table."""
     hue = rng.uniform(0, 1)
@@ -53,7 +60,7 @@ def add_rigid(
 ) -> ObjectInfo:
     """A free rigid body of `shape` in {'box', 'cylinder', 'sphere', 'capsule', 'mug', 'book'} whose lowest
     point rests at height z0 above (x, y)."""
-    quat = [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+    quat = yaw_quat(yaw)
     density = rng.uniform(300, 900)
     rgba = random_rgba(rng)
     geoms: list[dict] = []
@@ -128,7 +135,7 @@ def add_drawer(spec: mujoco.MjSpec, name: str, xy: np.ndarray, yaw: float, rng: 
     w, d, h = rng.uniform(0.09, 0.12), rng.uniform(0.09, 0.12), rng.uniform(0.05, 0.07)  # half extents
     t = 0.006
     plinth = 0.03  # raises the drawer so open fingers fit around the handle above the table
-    quat = [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+    quat = yaw_quat(yaw)
     cab = spec.worldbody.add_body(name=f"{name}_cabinet", pos=[float(xy[0]), float(xy[1]), float(h + plinth)],
                                   quat=quat)
     shell = random_rgba(rng)
@@ -156,7 +163,7 @@ def add_drawer(spec: mujoco.MjSpec, name: str, xy: np.ndarray, yaw: float, rng: 
     for s in (-1, 1):
         _static_box(drawer, f"{name}_post{s + 1}", [0.016, 0.004, 0.004], [-d - 0.017, s * 0.03, 0],
                     [0.2, 0.2, 0.2, 1])
-    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    R = rotation_z(yaw)[:2, :2]
     handle = np.r_[np.asarray(xy) + R @ np.array([hx - start, 0.0]), h + plinth]
     info = ObjectInfo(name, "articulated", "drawer", np.r_[xy, h + plinth], float(h + plinth), float(np.hypot(w, d)),
                       False)
@@ -172,7 +179,7 @@ def add_door(spec: mujoco.MjSpec, name: str, xy: np.ndarray, yaw: float, rng: np
     """
     w, d, h = rng.uniform(0.09, 0.12), rng.uniform(0.08, 0.11), rng.uniform(0.06, 0.08)
     t = 0.006
-    quat = [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+    quat = yaw_quat(yaw)
     box = spec.worldbody.add_body(name=f"{name}_box", pos=[float(xy[0]), float(xy[1]), float(h)], quat=quat)
     shell = random_rgba(rng)
     _static_box(box, f"{name}_top", [d, w, t], [0, 0, h - t], shell)
@@ -203,7 +210,7 @@ def door_point(info: ObjectInfo, angle: float, along: float, out: float) -> np.n
     """World point on a door at hinge `angle`: `along` metres from the hinge along the panel and `out` metres
     in front of it (negative = behind), at the door's mid height."""
     yaw = info.extra["yaw"]
-    R = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    R = rotation_z(yaw)[:2, :2]
     # In the box frame the closed panel runs from the hinge along -y; opening rotates it about -z.
     c, s = np.cos(angle), np.sin(angle)
     along_dir = np.array([-s, -c])  # (0, -1) rotated by -angle

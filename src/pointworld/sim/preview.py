@@ -12,10 +12,10 @@ import numpy as np  # noqa: E402
 
 from pointworld.atomic import atomic_open  # noqa: E402
 from pointworld.data.shards import read_shards  # noqa: E402
+from pointworld.sim.clip import MOVING_THRESHOLD as MOVING  # noqa: E402
 from pointworld.types import RawClip  # noqa: E402
 
 MAX_PLOT_POINTS = 6000
-MOVING = 0.01
 
 
 def find_clip(data: str | Path, clip_id: str | None) -> RawClip:

@@ -25,6 +25,20 @@ NUM_FRAMES = 11
 FRAME_DT = 0.1
 SETTLE_TIME = 0.3
 """Seconds the scene settles (objects come to rest, cloth drapes) before the pre-roll starts."""
+_FAILURE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_CONTACTFULL,
+    mujoco.mjtWarning.mjWARN_CNSTRFULL,
+)
+
+
+def simulator_failed(d: mujoco.MjData) -> bool:
+    """Whether MuJoCo hit a failure it papers over: a NaN/huge position, velocity or acceleration (it then
+    silently resets the whole simulation to the model's initial state, a scene teleport that no finite or
+    speed check is sure to notice) or a full contact/constraint arena (contacts dropped)."""
+    return any(d.warning[w].number > 0 for w in _FAILURE_WARNINGS)
 
 
 @dataclass
@@ -34,7 +48,7 @@ class Recording:
     body_pos (T, nbody, 3) / body_mat (T, nbody, 3, 3) world poses of every body; flex_vert (T, V, 3);
     gripper_qpos (T, 13) free_2f85 layout; views: frame-0 RenderedView per camera; depths: (T, H, W)
     float32 per camera; intrinsics / extrinsics (4, 4) per camera; palm_contact / finger_contact: any
-    gripper contact with the scene during the clip; max_penetration (m); unstable: MuJoCo warned;
+    gripper contact with the scene during the clip; max_penetration (m); unstable: `simulator_failed`;
     timings: seconds spent in 'physics' and 'rendering'.
     """
 
@@ -140,7 +154,7 @@ def simulate(scene: SimScene, plan: Plan, renderer: SceneRenderer) -> Recording:
             else:
                 depths[i].append(renderer.depth(d, c))
         t_rend += time.perf_counter() - tic
-    unstable = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+    unstable = simulator_failed(d)
     return Recording(
         np.stack(body_pos), np.stack(body_mat), np.stack(flex).reshape(NUM_FRAMES, -1, 3), np.stack(qpos), views,
         [np.stack(x) for x in depths], intr, extr, monitor.palm, monitor.finger, monitor.max_penetration,
