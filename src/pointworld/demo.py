@@ -1,199 +1,293 @@
-"""`pointworld demo`: the foundation layer end to end on one rendered MuJoCo scene.
+"""`pointworld demo`: the shipped world model on a scene it has never seen, against the simulator's truth.
 
-Builds a table-top scene with a few objects and the DROID robot (Panda + Robotiq 2F-85), renders one
-320x180 RGB-D view, back-projects it into a world-frame cloud, removes the robot's own pixels with the
-ray-cast robot mask, computes robot flows (gripper surface points by FK) for an 11-frame reach that
-closes the gripper, and writes a picture of the RGB, the depth and a 3D view of cloud + robot flows.
+1. builds a new simulated scene (MuJoCo; seed DEMO_SEED, which no training or evaluation recipe uses),
+   runs a scripted gripper interaction and captures RGB-D from its three cameras;
+2. turns the captured views into the model's input (fused scene cloud at t = 0, robot flows of the planned
+   gripper motion) with the evaluation pipeline (no augmentation);
+3. predicts one second (H = 10 steps of 0.1 s) of point flows with the checkpoint shipped in
+   `pointworld/checkpoints/tiny` (or --checkpoint);
+4. scores it and the zero_motion and gripper_follow baselines against the simulator's exact flows with the
+   evaluation metrics (A.8: per-point, per-step ℓ2 on all / moved / static points);
+5. writes demo.png: a captured RGB view, the first predicted step, the last predicted step, the ground
+   truth at the last step and the predicted uncertainty.
 """
 
 from __future__ import annotations
 
-import os
+import argparse
+import dataclasses
+import sys
+import time
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before mujoco is imported
+import numpy as np
 
-import argparse  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+from pointworld.atomic import atomic_open
+from pointworld.reporting import emit
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+DEMO_SEED = 7
+"""Simulation seed of the demo scene; the training recipe uses seed 1 and its evaluation seed 2."""
+DEMO_CLIP_INDEX = 0
+DEMO_CATEGORY = "rigid"
+BASELINES = ("zero_motion", "gripper_follow")
+METRIC_KEYS = ("l2", "l2_moved", "l2_static", "l2_moved_per_step")
 
-from pointworld.atomic import atomic_open  # noqa: E402
-from pointworld.geometry.cameras import unproject_depth  # noqa: E402
-from pointworld.reporting import emit  # noqa: E402
-from pointworld.robots import compute_robot_flows, finite_differences, get_embodiment  # noqa: E402
-from pointworld.robots.masks import robot_mask  # noqa: E402
-from pointworld.types import CameraIntrinsics, RobotTrajectory  # noqa: E402
 
-WIDTH, HEIGHT = 320, 180
-FOVY_DEG = 58.0
-CAMERA_POS = np.array([1.35, -0.7, 0.8])
-CAMERA_TARGET = np.array([0.4, 0.0, 0.22])
-EMBODIMENT = "droid_panda_2f85"
-# A reach from above the objects down towards the red box, closing the gripper (Panda joint angles, rad).
-Q_START = np.array([0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785])
-Q_END = np.array([0.139, 0.476, -0.007, -2.004, 0.005, 2.471, 0.9])  # grasp centre ~(0.6, 0.08, 0.07)
-NUM_FRAMES = 11
-# Objects on the table: (name, half sizes, position, rgba).
-OBJECTS = (
-    ("red_box", (0.03, 0.03, 0.03), (0.6, 0.08, 0.03), (0.85, 0.2, 0.15, 1)),
-    ("blue_box", (0.05, 0.025, 0.04), (0.55, -0.18, 0.04), (0.2, 0.35, 0.85, 1)),
-    ("green_block", (0.02, 0.08, 0.02), (0.75, -0.02, 0.02), (0.25, 0.7, 0.3, 1)),
-)
+def shipped_checkpoint() -> Path:
+    """The folder of the checkpoint shipped inside the package (it may be absent in a source checkout)."""
+    return Path(str(files("pointworld") / "checkpoints" / "tiny"))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="render a robot scene, back-project it, mask the robot, build robot flows, write a picture",
+        help="predict one second of point flows in a new simulated scene and compare with the simulator",
         description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "--out", type=Path, default=Path("outputs/demo"), help="output folder (created if missing)"
-    )
+    p.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (made if missing)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text lines")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="model checkpoint folder (default: the shipped pointworld/checkpoints/tiny)")
+    p.add_argument("--seed", type=int, default=DEMO_SEED, help="simulation seed of the scene")
+    p.add_argument("--clip-index", type=int, default=DEMO_CLIP_INDEX, help="clip number within the seed")
+    p.add_argument("--category", default=DEMO_CATEGORY,
+                   help="interaction: rigid, articulated, deformable, tool or negative")
+    p.add_argument("--max-scene-points", type=int, default=None,
+                   help="cap on scene points (default: the training cap, Table 1); smaller is faster")
+    p.add_argument("--max-robot-points", type=int, default=None,
+                   help="robot points per step (default: the training cap, Table 1)")
     p.set_defaults(func=run_demo)
 
 
-def _look_at(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(3, 3) OpenCV camera rotation (columns: x right, y down, z forward in world) looking at target."""
-    forward = (target - pos) / np.linalg.norm(target - pos)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    return np.stack([right, down, forward], axis=1)
+def _preprocess_config(args: argparse.Namespace):
+    from pointworld.config import PreprocessConfig
+
+    cfg = PreprocessConfig()
+    for field in ("max_scene_points", "max_robot_points"):
+        value = getattr(args, field)
+        if value is not None:
+            if value < 1:
+                raise ValueError(f"--{field.replace('_', '-')}: must be at least 1, got {value}")
+            cfg = dataclasses.replace(cfg, **{field: value})
+    return cfg
 
 
-def build_scene() -> tuple[mujoco.MjModel, np.ndarray]:
-    """The demo scene (robot names prefixed 'robot/') and the OpenCV T_world_cam of its camera."""
-    spec = mujoco.MjSpec()
-    spec.visual.global_.offwidth, spec.visual.global_.offheight = WIDTH, HEIGHT
-    world = spec.worldbody
-    world.add_light(pos=[0.5, -0.5, 2.0], dir=[0, 0.3, -1], diffuse=[0.8, 0.8, 0.8])
-    world.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], pos=[0, 0, -0.75], rgba=[0.5, 0.5, 0.55, 1]
-    )
-    world.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.6, 0.7, 0.02], pos=[0.45, 0, -0.02], rgba=[0.6, 0.45, 0.3, 1]
-    )
-    for name, half, pos, rgba in OBJECTS:
-        body = world.add_body(name=name, pos=list(pos))
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), rgba=list(rgba))
-    robot = get_embodiment(EMBODIMENT).spec()
-    world.add_frame().attach_body(robot.worldbody.first_body(), "robot/", "")
-    rot = _look_at(CAMERA_POS, CAMERA_TARGET)
-    quat = np.zeros(4)
-    # MuJoCo cameras look along -z with y up: flip the OpenCV y and z axes.
-    mujoco.mju_mat2Quat(quat, (rot @ np.diag([1.0, -1.0, -1.0])).reshape(-1))
-    world.add_camera(name="demo_cam", pos=list(CAMERA_POS), quat=list(quat), fovy=FOVY_DEG)
-    T_world_cam = np.eye(4)
-    T_world_cam[:3, :3], T_world_cam[:3, 3] = rot, CAMERA_POS
-    return spec.compile(), T_world_cam
+def load_world_model(path: Path | None):
+    """(WorldModel, checkpoint folder or None). Without a checkpoint: an untrained tiny model, said loudly."""
+    import torch
+
+    from pointworld.config import model_preset
+    from pointworld.model.inference import WEIGHTS_FILE, WorldModel
+    from pointworld.model.pointworld import PointWorldModel
+
+    folder = path if path is not None else shipped_checkpoint()
+    if (folder / WEIGHTS_FILE).is_file() or folder.is_file():
+        return WorldModel.from_checkpoint(folder, device="cpu"), folder
+    if path is not None:
+        raise FileNotFoundError(f"--checkpoint: no {WEIGHTS_FILE} in {path}")
+    torch.manual_seed(0)
+    return WorldModel(PointWorldModel(model_preset("tiny")), device="cpu"), None
 
 
-def camera_intrinsics() -> CameraIntrinsics:
-    """MuJoCo's pinhole for fovy at WIDTH x HEIGHT; pixel centres at integers (GEO convention)."""
-    f = 0.5 * HEIGHT / np.tan(np.deg2rad(FOVY_DEG) / 2)
-    return CameraIntrinsics(f, f, WIDTH / 2 - 0.5, HEIGHT / 2 - 0.5, WIDTH, HEIGHT)
+def simulate_scene(seed: int, clip_index: int, category: str):
+    """The simulated clip (RawClip with RGB-D views, robot motion and exact flows) and its generation info."""
+    from pointworld.sim.clip import make_clip
+    from pointworld.sim.scene import CATEGORIES
+
+    if category not in CATEGORIES:
+        raise ValueError(f"--category: expected one of {list(CATEGORIES)}, got {category!r}")
+    if clip_index < 0:
+        raise ValueError(f"--clip-index: must be >= 0, got {clip_index}")
+    return make_clip(seed, clip_index, category)
 
 
-def render_rgbd(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W, 3) uint8 RGB and (H, W) float32 depth (metres along the optical axis) from demo_cam."""
-    with mujoco.Renderer(model, HEIGHT, WIDTH) as renderer:
-        renderer.update_scene(data, camera="demo_cam")
-        rgb = renderer.render().copy()
-        renderer.enable_depth_rendering()
-        renderer.update_scene(data, camera="demo_cam")
-        depth = renderer.render().astype(np.float32)
-    return rgb, depth
+def score(predictions: dict[str, np.ndarray], clip) -> dict[str, dict[str, Any]]:
+    """The evaluation metrics (same code as `pointworld eval`) of each (H, N, 3) prediction on one clip."""
+    from pointworld.config import EvalConfig
+    from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
+    from pointworld.eval.runner import valid_point_steps
+
+    cfg = EvalConfig()
+    valid = valid_point_steps(clip, cfg)
+    moved = movers(clip.future_positions, clip.scene.points, valid, cfg.move_threshold)
+    out = {}
+    for name, positions in predictions.items():
+        acc = MetricAccumulator()
+        acc.add(clip_metrics(point_errors(positions, clip.future_positions), valid, moved))
+        summary = acc.summary()
+        out[name] = {k: summary[k] for k in METRIC_KEYS}
+    return out
 
 
-def reach_trajectory() -> RobotTrajectory:
-    """NUM_FRAMES frames from Q_START to Q_END (smooth in time) with the gripper closing 1 -> 0."""
-    emb = get_embodiment(EMBODIMENT)
-    s = np.linspace(0.0, 1.0, NUM_FRAMES)
-    ease = 0.5 - 0.5 * np.cos(np.pi * s)  # starts and ends at rest, like the model window assumes
-    arm = Q_START[None] + ease[:, None] * (Q_END - Q_START)[None]
-    openness = 1.0 - ease
-    qpos = emb.qpos_from_pose_and_openness(arm, openness)
-    return RobotTrajectory(EMBODIMENT, qpos, openness[:, None].astype(np.float32))
+def baseline_predictions(clip, radius: float) -> dict[str, np.ndarray]:
+    """(H, N, 3) predictions of the parameter-free baselines on one clip."""
+    import torch
+
+    from pointworld.data.collate import collate_clips
+    from pointworld.model.baselines import build_parameter_free_baseline
+
+    batch = collate_clips([clip])
+    out = {}
+    with torch.inference_mode():
+        for name in BASELINES:
+            positions, _ = build_parameter_free_baseline(name, radius)(batch)
+            out[name] = positions.numpy()
+    return out
+
+
+def sigma_summary(log_variance: np.ndarray, clip) -> dict[str, float]:
+    """Median predicted σ (mm) over moving and static points at one step; log_variance (N,) in loss units."""
+    from pointworld.config import EvalConfig, LossConfig
+
+    sigma = 1000 * LossConfig().residual_scale * np.exp(0.5 * log_variance.astype(np.float64))
+    displacement = np.linalg.norm(clip.future_positions - clip.scene.points[None], axis=-1)  # (H, N)
+    moving = displacement.max(0) > EvalConfig().move_threshold
+    return {
+        "moving": float(np.median(sigma[moving])) if moving.any() else float("nan"),
+        "static": float(np.median(sigma[~moving])) if (~moving).any() else float("nan"),
+    }
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from pointworld.config import EvalConfig
+    from pointworld.data.pipeline import build_flow_clip
+
     start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    traj = reach_trajectory()
-    model, T_world_cam = build_scene()
-    data = mujoco.MjData(model)
-    robot_adr = [
-        int(model.jnt_qposadr[model.joint("robot/" + n).id]) for n in get_embodiment(EMBODIMENT).joint_names
-    ]
-    data.qpos[robot_adr] = traj.qpos[0]
-    mujoco.mj_forward(model, data)
-    rgb, depth = render_rgbd(model, data)
-    intr = camera_intrinsics()
-    valid = (depth > 0) & (depth < 0.99 * model.vis.map.zfar * model.stat.extent)
-    mask = robot_mask(
-        get_embodiment(EMBODIMENT), traj.qpos[0], intr, T_world_cam, depth=np.where(valid, depth, 0)
-    )
-    keep = valid & ~mask
-    points = unproject_depth(depth, intr, T_world_cam)[keep]  # (N, 3)
-    colors = rgb[keep]
-    flows = compute_robot_flows(traj)
-    vel, _ = finite_differences(flows.positions)
+    cfg = _preprocess_config(args)
+    world_model, checkpoint = load_world_model(args.checkpoint)
+    if checkpoint is None:
+        print("pointworld demo: WARNING: no shipped checkpoint; predicting with an UNTRAINED tiny model",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    tic = time.perf_counter()
+    generated = simulate_scene(args.seed, args.clip_index, args.category)
+    raw = generated.clip
+    clip = build_flow_clip(raw, cfg, None)  # evaluation pipeline: deterministic, no augmentation
+    sim_seconds = time.perf_counter() - tic
+
+    tic = time.perf_counter()
+    positions, log_variance = world_model.predict(clip.scene, clip.robot)  # (H, N, 3), (H, N)
+    predict_seconds = time.perf_counter() - tic
+    predictions = {"model": positions, **baseline_predictions(clip, EvalConfig().gripper_follow_radius)}
+    metrics = score(predictions, clip)
+
     image = out / "demo.png"
-    _plot(image, rgb, depth, valid, mask, points, colors, flows.positions)
+    plot(image, raw, clip, positions, log_variance, metrics)
     result = {
         "output": str(image),
-        "embodiment": EMBODIMENT,
-        "frames": traj.num_frames,
-        "num_scene_points": int(points.shape[0]),
-        "num_robot_points": flows.num_points,
-        "robot_pixel_fraction": float(mask.mean()),
-        "gripper_travel_m": float(np.linalg.norm(flows.positions[-1] - flows.positions[0], axis=-1).mean()),
-        "max_robot_point_speed_m_s": float(np.linalg.norm(vel, axis=-1).max()),
-        "seconds": round(time.perf_counter() - start, 2),
+        "checkpoint": str(checkpoint) if checkpoint is not None else None,
+        "trained": checkpoint is not None,
+        "scene": {
+            "seed": args.seed,
+            "clip_id": raw.clip_id,
+            "category": raw.metadata.get("category"),
+            "behaviour": raw.metadata.get("behaviour"),
+            "cameras": [c.name for c in raw.cameras],
+            "image_size": [raw.cameras[0].view.intrinsics.width, raw.cameras[0].view.intrinsics.height],
+        },
+        "num_scene_points": clip.scene.num_points,
+        "num_robot_points": clip.robot.num_points,
+        "horizon": clip.horizon,
+        "seconds_per_step": 0.1,
+        "model": metrics["model"],
+        "baselines": {name: metrics[name] for name in BASELINES},
+        "predicted_sigma_mm_last_step": sigma_summary(log_variance[-1], clip),
+        "timings_s": {
+            "simulate_and_capture": round(sim_seconds, 2),
+            "predict": round(predict_seconds, 2),
+            "total": round(time.perf_counter() - start, 2),
+        },
     }
+    if checkpoint is None:
+        result["warning"] = "no shipped checkpoint: these predictions come from an UNTRAINED model"
     emit(result, args.json)
     return 0
 
 
-def _plot(path, rgb, depth, valid, mask, points, colors, robot_positions) -> None:
+# ----------------------------------------------------------------------------------------------
+# picture
+
+MAX_PLOT_POINTS = 5000
+
+
+def _focus(points: np.ndarray, robot: np.ndarray, moving: np.ndarray, margin: float = 0.12) -> np.ndarray:
+    """(N,) bool: scene points inside the box around the robot's path and the moving points, plus a margin."""
+    anchor = np.concatenate([robot.reshape(-1, 3), points[moving]])
+    lo, hi = anchor.min(0) - margin, anchor.max(0) + margin
+    keep = np.all((points >= lo) & (points <= hi), axis=1)
+    return keep if keep.sum() >= 50 else np.ones(len(points), dtype=bool)
+
+
+def _panel(ax, pts, values, title, box, robot=None, **kw):
+    """3D scatter of pts (M, 3) coloured by values (M,) inside the cube `box` = (centre (3,), half size)."""
+    sc = ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=values, s=2, depthshade=False, **kw)
+    if robot is not None:
+        sub = robot[:: max(1, len(robot) // 150)]  # a light outline: the gripper must not hide the scene
+        ax.scatter(*sub.T, c="crimson", s=1, alpha=0.3, depthshade=False)
+    mid, r = box
+    ax.set_xlim(mid[0] - r, mid[0] + r)
+    ax.set_ylim(mid[1] - r, mid[1] + r)
+    ax.set_zlim(mid[2] - r, mid[2] + r)
+    ax.view_init(elev=35, azim=-150)  # from the robot side, like the shoulder cameras
+    ax.set_proj_type("ortho")
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_zticks([])
+    return sc
+
+
+def plot(path: Path, raw, clip, positions: np.ndarray, log_variance: np.ndarray, metrics: dict) -> None:
+    """Captured RGB, predicted step 1, predicted step H, ground truth at H, predicted σ at H (mm)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
-    fig = plt.figure(figsize=(15, 4.6))
-    ax = fig.add_subplot(1, 3, 1)
-    shown = rgb.copy()
-    shown[mask] = (0.5 * shown[mask] + [0, 127, 127]).astype(np.uint8)  # tint the masked robot pixels
-    ax.imshow(shown)
-    ax.set_title("RGB (robot mask tinted cyan)")
+    from pointworld.config import LossConfig
+
+    x0, gt = clip.scene.points, clip.future_positions
+    H = gt.shape[0]
+    gt_disp = np.linalg.norm(gt - x0[None], axis=-1)  # (H, N)
+    keep = _focus(x0, clip.robot.positions, gt_disp.max(0) > 0.01)
+    idx = np.flatnonzero(keep)[:: max(1, int(keep.sum()) // MAX_PLOT_POINTS)]
+    vmax = max(100 * float(gt_disp[:, idx].max()), 1.0)  # colour scale in cm
+    lo, hi = x0[idx].min(0), x0[idx].max(0)
+    box = ((lo + hi) / 2, float((hi - lo).max()) / 2 + 1e-3)  # one view for every panel
+    shown = dict(cmap="viridis", vmin=0.0, vmax=vmax)
+
+    fig = plt.figure(figsize=(20, 5.2))
+    fig.subplots_adjust(left=0.01, right=0.99, top=0.88, bottom=0.13, wspace=0.04)
+    ax = fig.add_subplot(1, 5, 1)
+    ax.imshow(raw.cameras[0].view.rgb)
+    ax.set_title(f"captured RGB ({raw.cameras[0].name}), t = 0", fontsize=9)
     ax.axis("off")
-    ax = fig.add_subplot(1, 3, 2)
-    im = ax.imshow(np.where(valid, depth, np.nan), cmap="viridis")
-    fig.colorbar(im, ax=ax, fraction=0.03, label="depth (m)")
-    ax.set_title("depth")
-    ax.axis("off")
-    ax = fig.add_subplot(1, 3, 3, projection="3d")
-    near = np.abs(points[:, 1]) < 0.7  # the table top and objects, not the distant floor
-    near &= points[:, 2] > -0.1
-    sub = np.flatnonzero(near)[:: max(1, near.sum() // 6000)]
-    ax.scatter(*points[sub].T, c=colors[sub] / 255.0, s=1, depthshade=False)
-    T, R, _ = robot_positions.shape
-    times = np.repeat(np.arange(T), R)
-    sc = ax.scatter(*robot_positions.reshape(-1, 3).T, c=times, cmap="plasma", s=1.5, depthshade=False)
-    fig.colorbar(sc, ax=ax, fraction=0.03, label="frame t")
-    ax.set_title("scene cloud (robot removed) + robot flows")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_zlabel("z")
-    ax.set_box_aspect((1, 1.2, 0.6))
-    ax.view_init(elev=25, azim=-35)
-    fig.tight_layout()
+    m = metrics["model"]
+    panels = [
+        (positions[0], 100 * np.linalg.norm(positions[0] - x0, axis=-1), "predicted t = 0.1 s", 1),
+        (positions[-1], 100 * np.linalg.norm(positions[-1] - x0, axis=-1),
+         f"predicted t = {H / 10:.1f} s (l2_moved {1000 * (m['l2_moved'] or np.nan):.0f} mm)", H),
+        (gt[-1], 100 * gt_disp[-1], f"ground truth t = {H / 10:.1f} s", H),
+    ]  # fmt: skip
+    for k, (pts, disp, title, step) in enumerate(panels):
+        sc = _panel(fig.add_subplot(1, 5, k + 2, projection="3d"), pts[idx], disp[idx], title, box,
+                    clip.robot.positions[step], **shown)  # fmt: skip
+    fig.colorbar(sc, ax=fig.axes[1:4], orientation="horizontal", fraction=0.05, pad=0.03, aspect=60,
+                 label="displacement from t = 0 (cm)")  # fmt: skip
+    # s is the log-variance of residuals in units of the loss's residual scale: σ = scale · e^{s/2}.
+    sigma_mm = 1000 * LossConfig().residual_scale * np.exp(0.5 * log_variance[-1])
+    sc = _panel(fig.add_subplot(1, 5, 5, projection="3d"), positions[-1][idx], sigma_mm[idx],
+                f"predicted uncertainty σ at t = {H / 10:.1f} s\n(sim-only training: σ unsupervised, A.7)",
+                box, cmap="magma", norm=LogNorm())  # fmt: skip
+    fig.colorbar(sc, ax=fig.axes[-1], orientation="horizontal", fraction=0.05, pad=0.03, label="σ (mm)")
+    fig.suptitle(f"{raw.clip_id}: {raw.metadata.get('behaviour')} — scene points coloured by displacement, "
+                 "gripper points in red", fontsize=10)  # fmt: skip
     with atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=100)
+        fig.savefig(f, format="png", dpi=90)
     plt.close(fig)

@@ -1,0 +1,36 @@
+"""Markdown tables from `pointworld eval --json` output: summary metrics and the per-step ℓ2 on moving points.
+
+    python recipes/results_table.py EVAL_JSON
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def _mm(value) -> str:
+    return "n/a" if value is None else f"{1000 * value:.2f}"
+
+
+def tables(result: dict) -> str:
+    rows = {"PointWorld tiny (shipped)": result, **result.get("baselines", {})}
+    zero = result.get("baselines", {}).get("zero_motion", {}).get("l2_moved")
+    out = ["| model | l2 (mm) | l2_moved (mm) | l2_static (mm) | l2_moved / zero_motion | clips |",
+           "|---|---|---|---|---|---|"]  # fmt: skip
+    for name, r in rows.items():
+        ratio = f"{r['l2_moved'] / zero:.3f}" if zero and r.get("l2_moved") is not None else "n/a"
+        out.append(f"| {name} | {_mm(r.get('l2'))} | {_mm(r.get('l2_moved'))} | {_mm(r.get('l2_static'))} | "
+                   f"{ratio} | {r.get('num_clips')} |")  # fmt: skip
+    horizon = len(result.get("l2_moved_per_step", []))
+    out += ["", "l2_moved per step (mm), step k = k × 0.1 s:", "",
+            "| model | " + " | ".join(str(k + 1) for k in range(horizon)) + " |",
+            "|---|" + "---|" * horizon]  # fmt: skip
+    for name, r in rows.items():
+        out.append(f"| {name} | " + " | ".join(_mm(v) for v in r.get("l2_moved_per_step", [])) + " |")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    with open(sys.argv[1]) as f:
+        print(tables(json.load(f)))
