@@ -10,8 +10,8 @@
 #      (seed 1 and seed 2; the demo's scene uses seed 7, so neither recipe split contains it);
 #   2. the PointWorld model, preset tiny (the paper's architecture: PTv3 backbone over scene + robot points
 #      of all steps, per-point head with H = 10 displacements and log-variances), trained with the paper's
-#      loss, AdamW + warm-up/cosine; input normalisation fitted on training clips first (see
-#      recipes/train_with_stats.py for why this wraps `pointworld train`);
+#      loss, AdamW + warm-up/cosine; the trainer fits the input normalisation on the first 64 training
+#      clips before step 0;
 #   3. the GBND baseline with the same data, loss, steps, batch size and learning rate (`pointworld train`);
 #   4. `pointworld eval --json` of the model and the baselines on the held-out clips;
 #   5. the final weights converted to the inference format (safetensors + config.json + statistics) and
@@ -48,7 +48,7 @@ train_both() {
     local steps=$1
     local common=(--data "$WORK/data/train_s1" --steps "$steps" --batch-size $BATCH --lr $LR
                   --warmup-steps $WARMUP --checkpoint-every 50 --log-every 10 --no-progress --json)
-    $PY recipes/train_with_stats.py --preset tiny --out "$WORK/pointworld_tiny" "${common[@]}" \
+    $PW train --preset tiny --out "$WORK/pointworld_tiny" "${common[@]}" \
         > "$WORK/train_pointworld_$steps.json" 2>> "$WORK/train_pointworld.log" &
     local pid_pw=$!
     $PW train --model gbnd --out "$WORK/gbnd" "${common[@]}" \
