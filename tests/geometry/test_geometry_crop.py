@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pointworld.geometry.crop import cap_indices, crop_spheres, distance_to_set, multi_sphere_crop
+from pointworld.geometry.crop import cap_indices, crop_spheres, distance_to_set
 
 
 def _scene(rng, n=3000):
@@ -41,18 +41,18 @@ def test_deterministic_crop_removes_just_the_excess(rng):
     assert len(radii) == 1
     d = distance_to_set(pts, robot)
     np.testing.assert_array_equal(centres[0], pts[np.argmax(d)])  # farthest point from the robot
-    keep_r = multi_sphere_crop(pts, robot, 3900, rng=np.random.default_rng(1))
+    keep_r = crop_spheres(pts, robot, 3900, rng=np.random.default_rng(1))[0]
     assert keep_r.sum() <= 3900
 
 
 def test_crop_is_deterministic_and_noop_under_budget(rng):
     pts, robot = _scene(rng)
-    a = multi_sphere_crop(pts, robot, 1000)
-    b = multi_sphere_crop(pts, robot, 1000)
+    a = crop_spheres(pts, robot, 1000)[0]
+    b = crop_spheres(pts, robot, 1000)[0]
     assert a.tobytes() == b.tobytes()
-    assert multi_sphere_crop(pts, robot, len(pts)).all()
+    assert crop_spheres(pts, robot, len(pts))[0].all()
     with pytest.raises(ValueError, match="radius_range"):
-        multi_sphere_crop(pts, robot, 10, radius_range=(0.5, 0.1))
+        crop_spheres(pts, robot, 10, radius_range=(0.5, 0.1))[0]
 
 
 def test_cap_indices(rng):

@@ -27,7 +27,7 @@ from pointworld.config import PreprocessConfig
 from pointworld.data.augment import augment_colors, sample_geometric
 from pointworld.data.preprocess import choose_cameras, fuse_cameras, resize_view
 from pointworld.geometry.bounds import within_bounds_over_clip
-from pointworld.geometry.crop import cap_indices, multi_sphere_crop
+from pointworld.geometry.crop import cap_indices, crop_spheres
 from pointworld.geometry.voxel import voxel_sample_indices
 from pointworld.types import FlowClip, RawClip, RobotFlows, SceneState
 
@@ -101,7 +101,7 @@ def build_flow_clip(
 
     index = index[voxel_sample_indices(first - centre, cfg.voxel_size)]
     robot_path = (robot.positions.astype(np.float64) - centre).reshape(-1, 3)  # (T * R, 3) all steps
-    keep = multi_sphere_crop(
+    keep, _, _ = crop_spheres(
         fused.flows[0, index] - centre,
         robot_path,
         cfg.max_scene_points,

@@ -26,24 +26,6 @@ def distance_to_set(points: np.ndarray, others: np.ndarray) -> np.ndarray:
     return dist
 
 
-def multi_sphere_crop(
-    points: np.ndarray,
-    robot_points: np.ndarray,
-    budget: int,
-    max_spheres: int = 3,
-    radius_range: tuple[float, float] = (0.10, 0.80),
-    buffer: float = 0.25,
-    rng: np.random.Generator | None = None,
-) -> np.ndarray:
-    """Remove spheres of scene points far from the robot until at most `budget` remain.
-
-    points: (N, 3) scene points; robot_points: (M, 3) robot points (pass every step's points so the
-    robot's whole path is protected). Returns (N,) bool keep mask. The budget may still be exceeded
-    after `max_spheres` spheres, or when no candidate centre exists; a cap handles the rest.
-    """
-    return crop_spheres(points, robot_points, budget, max_spheres, radius_range, buffer, rng)[0]
-
-
 def crop_spheres(
     points: np.ndarray,
     robot_points: np.ndarray,
@@ -53,8 +35,14 @@ def crop_spheres(
     buffer: float = 0.25,
     rng: np.random.Generator | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`multi_sphere_crop` that also says what it removed: keep (N,) bool, sphere centres (S, 3) and
-    radii (S,), S <= max_spheres. A sphere removes the non-protected kept points within its radius."""
+    """Remove spheres of scene points far from the robot until at most `budget` remain.
+
+    points: (N, 3) scene points; robot_points: (M, 3) robot points (pass every step's points so the
+    robot's whole path is protected). Returns keep (N,) bool, and the removed spheres' centres (S, 3)
+    and radii (S,), S <= max_spheres. The budget may still be exceeded after `max_spheres` spheres, or
+    when no candidate centre exists; a cap handles the rest. A sphere removes the non-protected kept
+    points within its radius.
+    """
     r_min, r_max = radius_range
     if not 0 < r_min <= r_max:
         raise ValueError(f"radius_range: expected 0 < min <= max, got {radius_range}")
