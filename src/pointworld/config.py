@@ -129,6 +129,12 @@ class TrainConfig:
     """Steps of teacher forcing before self-feeding starts (A.2: 10k)."""
     normalization_clips: int = 64
     """Clips a fresh run passes to the model's fit_normalization (input statistics), 0 = skip."""
+    displacement_scale: float | None = None
+    """Fixed output scale of the displacement head, metres (None = fitted: RMS of visible GT displacements)."""
+    voxel_size: float | None = None
+    """Preprocessing override (PreprocessConfig.voxel_size) for training and evaluating this run; None = Table 1."""
+    max_scene_points: int | None = None
+    """Preprocessing override (PreprocessConfig.max_scene_points) for training and evaluating this run."""
     loss: LossConfig = LossConfig()
     """Loss settings."""
 
@@ -298,3 +304,16 @@ def config_from_dict(cls: type, data: dict) -> Any:
 
 def _tuples(value: Any) -> Any:
     return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def run_preprocess_config(train_config: TrainConfig | dict | None) -> PreprocessConfig:
+    """The preprocessing a run trains and is evaluated with: Table 1 plus the run's overrides.
+
+    train_config: the run's TrainConfig, its dict form (checkpoint metadata), or None (a checkpoint that
+    records no training run, e.g. the shipped inference format): Table 1 as it is.
+    """
+    if train_config is None:
+        return PreprocessConfig()
+    get = train_config.get if isinstance(train_config, dict) else lambda k: getattr(train_config, k)
+    overrides = {k: get(k) for k in ("voxel_size", "max_scene_points") if get(k) is not None}
+    return dataclasses.replace(PreprocessConfig(), **overrides)

@@ -144,8 +144,58 @@ def test_eval_cli_refuses_an_empty_data_folder(tmp_path, capsys):
     assert "no evaluation clips" in capsys.readouterr().err
 
 
+def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(shard_dir, tmp_path, capsys):
+    """--max-scene-points / --voxel-size reach the training data, are saved with the run and read back by eval;
+    --displacement-scale replaces the fitted scale."""
+    from pointworld.config import run_preprocess_config
+    from pointworld.train.models import load_trained_model
+
+    run = tmp_path / "run"
+    code = main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "2",
+                 "--batch-size", "2", "--max-scene-points", "20", "--voxel-size", "0.02",
+                 "--displacement-scale", "0.05", "--no-progress", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["train_config"]["max_scene_points"] == 20
+    model, meta = load_trained_model(run)
+    assert float(model.displacement_scale) == pytest.approx(0.05)
+    pre = run_preprocess_config(meta["train_config"])
+    assert (pre.max_scene_points, pre.voxel_size) == (20, 0.02)
+
+    assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["preprocess"] == {"voxel_size": 0.02, "max_scene_points": 20}
+    # Resuming the run with another preprocessing is refused, naming the setting.
+    assert main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "3",
+                 "--batch-size", "2", "--max-scene-points", "30", "--voxel-size", "0.02",
+                 "--displacement-scale", "0.05", "--no-progress"]) == 2
+    assert "max_scene_points" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rollout", ["teacher_forcing", "self_feeding"])
+def test_train_cli_autoregressive_pointworld_then_eval(shard_dir, tmp_path, capsys, rollout):
+    """A one-step PointWorld model: its input statistics are fitted on one-step windows, eval rolls it out."""
+    run = tmp_path / "run"
+    assert main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "2",
+                 "--batch-size", "2", "--rollout", rollout, "--self-feeding-warmup", "1", "--no-progress",
+                 "--json"]) == 0
+    assert np.isfinite(json.loads(capsys.readouterr().out)["final_loss"])
+    assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["num_clips"] == 4 and len(result["l2_moved_per_step"]) == 3
+
+
+def test_run_preprocess_config_defaults_to_table_1():
+    from pointworld.config import PreprocessConfig, TrainConfig, run_preprocess_config
+
+    assert run_preprocess_config(None) == PreprocessConfig()
+    assert run_preprocess_config(TrainConfig()) == PreprocessConfig()
+    assert run_preprocess_config({"voxel_size": None, "max_scene_points": 99}).max_scene_points == 99
+
+
 @pytest.mark.parametrize("argv", [["--lr", "0"], ["--grad-clip", "-1"], ["--weight-decay", "-0.1"],
-                                  ["--warmup-steps", "-1"]])
+                                  ["--warmup-steps", "-1"], ["--voxel-size", "0"], ["--max-scene-points", "0"],
+                                  ["--displacement-scale", "-1"]])
 def test_train_cli_names_the_bad_flag(shard_dir, tmp_path, capsys, argv):
     code = main(["train", "--model", "gbnd", "--data", str(shard_dir), "--out", str(tmp_path / "r"), *argv])
     assert code == 2

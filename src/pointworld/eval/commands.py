@@ -17,7 +17,7 @@ from typing import Any
 
 import torch
 
-from pointworld.config import EvalConfig
+from pointworld.config import EvalConfig, PreprocessConfig, run_preprocess_config
 from pointworld.reporting import emit
 from pointworld.train.commands import camera_count
 
@@ -54,13 +54,14 @@ def _baseline_names(text: str) -> list[str]:
     return names
 
 
-def _clips(args: argparse.Namespace):
+def _clips(args: argparse.Namespace, preprocess: PreprocessConfig):
     from pointworld.train.commands import open_shards
 
-    return iter(open_shards(args.data, train=False, seed=0, num_cameras=args.num_cameras, augment=False))
+    return iter(open_shards(args.data, train=False, seed=0, num_cameras=args.num_cameras, augment=False,
+                            preprocess=preprocess))
 
 
-def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.device):
+def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.device, preprocess: PreprocessConfig):
     from pointworld.eval.expert_filter import ExpertFilter, build_expert_filter, model_log_variance_fn
     from pointworld.train.models import load_trained_model, resolve_checkpoint
 
@@ -78,7 +79,7 @@ def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.devi
         raise ValueError(f"--filter-cache: {args.filter_cache} has no usable masks; give --expert-checkpoint")
     expert, _ = load_trained_model(args.expert_checkpoint, device)
     return build_expert_filter(
-        model_log_variance_fn(expert, device), _clips(args), args.filter_cache,
+        model_log_variance_fn(expert, device), _clips(args, preprocess), args.filter_cache,
         keep_quantile=cfg.expert_keep_quantile, voxel_size=cfg.expert_voxel_size,
         expert=str(resolve_checkpoint(args.expert_checkpoint)), batch_size=cfg.batch_size,
     )
@@ -109,18 +110,23 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ValueError("--baselines gbnd: needs --gbnd-checkpoint (train it with `pointworld train --model gbnd`)")
 
     models, strategies, info = {}, {}, {}
+    train_config = None  # the preprocessing of the evaluated run applies to every model (same clips for all)
     if args.checkpoint:
         model, meta = load_trained_model(args.checkpoint, device)
         models["model"], strategies["model"] = model, make_strategy(model, args.window)
         info = {"checkpoint": str(args.checkpoint), "model": meta["model"]["name"], "train_step": meta.get("step")}
+        train_config = meta.get("train_config")
     for name in baselines:
         if name == "gbnd":
-            models[name], _ = load_trained_model(args.gbnd_checkpoint, device)
+            models[name], gbnd_meta = load_trained_model(args.gbnd_checkpoint, device)
+            if not args.checkpoint:
+                train_config = gbnd_meta.get("train_config")
         else:
             models[name] = build_parameter_free_baseline(name, cfg.gripper_follow_radius).to(device)
-    expert_filter = _expert_filter(args, cfg, device)
+    preprocess = run_preprocess_config(train_config)
+    expert_filter = _expert_filter(args, cfg, device, preprocess)
 
-    results = evaluate_models(models, _clips(args), cfg, device, max_clips=args.max_clips,
+    results = evaluate_models(models, _clips(args, preprocess), cfg, device, max_clips=args.max_clips,
                               expert_filter=expert_filter, strategies=strategies)
     if next(iter(results.values()))["num_clips"] == 0:
         raise ValueError(f"--data {args.data}: no evaluation clips (make some with `pointworld sim generate`)")
@@ -131,6 +137,7 @@ def run_eval(args: argparse.Namespace) -> int:
         out["window"] = args.window
     if args.num_cameras is not None:
         out["num_cameras"] = args.num_cameras
+    out["preprocess"] = {"voxel_size": preprocess.voxel_size, "max_scene_points": preprocess.max_scene_points}
     out["baselines"] = results
     emit(out, args.json)
     return 0

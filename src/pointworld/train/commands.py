@@ -13,7 +13,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from pointworld.config import GBNDConfig, PreprocessConfig, TrainConfig
+from pointworld.config import GBNDConfig, PreprocessConfig, TrainConfig, run_preprocess_config
 from pointworld.reporting import emit
 from pointworld.train.models import MODEL_NAMES
 from pointworld.train.rollout import ROLLOUTS
@@ -62,6 +62,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--self-feeding-warmup", type=int, default=d.self_feeding_warmup)
     p.add_argument("--num-cameras", type=camera_count, default=None,
                    help="fuse this many cameras per clip, or 'random' (A.3); default all")
+    p.add_argument("--voxel-size", type=float, default=None,
+                   help="preprocessing: voxel size in metres (default Table 1's 0.015); recorded with the run")
+    p.add_argument("--max-scene-points", type=int, default=None,
+                   help="preprocessing: scene point cap (default Table 1's 12000); recorded with the run")
+    p.add_argument("--displacement-scale", type=float, default=None,
+                   help="fixed output scale of the displacement head in metres (default: fitted RMS of the "
+                        "ground-truth displacements)")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
     p.add_argument("--no-amp", action="store_true", help="disable bf16 autocast on GPU")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
@@ -84,6 +91,12 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         raise ValueError(f"--weight-decay: must be non-negative, got {args.weight_decay}")
     if args.eval_max_clips < 1:
         raise ValueError(f"--eval-max-clips: must be at least 1, got {args.eval_max_clips}")
+    for name in ("voxel_size", "displacement_scale"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: must be a positive length in metres, got {value}")
+    if args.max_scene_points is not None and args.max_scene_points < 1:
+        raise ValueError(f"--max-scene-points: must be at least 1, got {args.max_scene_points}")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
         raise ValueError(f"--domain-weights: need one weight per --data folder ({len(args.data)})")
     return TrainConfig(
@@ -93,17 +106,23 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         num_workers=args.workers, log_every=args.log_every, checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints, eval_every=args.eval_every, eval_max_clips=args.eval_max_clips,
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
+        displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
+        max_scene_points=args.max_scene_points,
     )
 
 
-def open_shards(folder: str, *, train: bool, seed: int, num_cameras: int | str | None, augment: bool = True):
-    """A ShardDataset over `folder`: shuffled + augmented for training, fixed order and no augmentation else."""
+def open_shards(folder: str, *, train: bool, seed: int, num_cameras: int | str | None, augment: bool = True,
+                preprocess: PreprocessConfig | None = None):
+    """A ShardDataset over `folder`: shuffled + augmented for training, fixed order and no augmentation else.
+
+    preprocess: the run's preprocessing (run_preprocess_config); default Table 1.
+    """
     from pointworld.data.dataset import ShardDataset
     from pointworld.train.data import CameraCountTransform
 
     if not Path(folder).is_dir():
         raise FileNotFoundError(f"--data: no such folder {folder}")
-    cfg = PreprocessConfig()
+    cfg = preprocess if preprocess is not None else PreprocessConfig()
     transform = "flow" if num_cameras is None else CameraCountTransform(cfg, num_cameras)
     return ShardDataset(folder, cfg, transform=transform, augment=train and augment, shuffle=train, seed=seed,
                         drop_last=train)
@@ -115,8 +134,10 @@ def run_train(args: argparse.Namespace) -> int:
 
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
+    preprocess = run_preprocess_config(cfg)
     sources = [
-        open_shards(d, train=True, seed=cfg.seed + i, num_cameras=args.num_cameras, augment=not args.no_augment)
+        open_shards(d, train=True, seed=cfg.seed + i, num_cameras=args.num_cameras, augment=not args.no_augment,
+                    preprocess=preprocess)
         for i, d in enumerate(args.data)
     ]
     for d, source in zip(args.data, sources):
@@ -129,7 +150,7 @@ def run_train(args: argparse.Namespace) -> int:
 
         def eval_clips():
             return iter(open_shards(args.eval_data, train=False, seed=0, num_cameras=args.num_cameras,
-                                    augment=False))
+                                    augment=False, preprocess=preprocess))
 
     model_cfg = None
     if cfg.model == "gbnd":

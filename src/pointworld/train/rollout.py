@@ -55,19 +55,31 @@ def model_horizon(model: nn.Module) -> int | None:
     return getattr(cfg, "horizon", None)
 
 
+def teacher_forced_windows(batch: PackedBatch) -> list[PackedBatch]:
+    """The H one-step sub-problems of a batch with ground truth: step k starts from the true positions at k.
+
+    What a teacher-forced one-step model sees in training (and what its input statistics are fitted on).
+    """
+    if batch.future_positions is None:
+        raise ValueError("rollout: teacher forcing needs ground-truth future positions")
+    starts = [batch.scene_points, *batch.future_positions[:-1]]
+    return [window_batch(batch, k, current, 2) for k, current in enumerate(starts)]
+
+
 def autoregressive_forward(
     model: nn.Module, batch: PackedBatch, teacher_forcing: bool
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Apply a one-step model H times. Returns positions (H, sum N, 3) and log-variance (H, sum N)."""
-    if teacher_forcing and batch.future_positions is None:
-        raise ValueError("rollout: teacher forcing needs ground-truth future positions")
+    if teacher_forcing:
+        outputs = [model(window) for window in teacher_forced_windows(batch)]
+        return torch.stack([pos[0] for pos, _ in outputs]), torch.stack([lv[0] for _, lv in outputs])
     current = batch.scene_points
     positions, log_vars = [], []
     for k in range(batch.horizon):
         pos, log_var = model(window_batch(batch, k, current, 2))
         positions.append(pos[0])
         log_vars.append(log_var[0])
-        current = batch.future_positions[k] if teacher_forcing else pos[0].detach()
+        current = pos[0].detach()
     return torch.stack(positions), torch.stack(log_vars)
 
 

@@ -49,7 +49,7 @@ from pointworld.train.data import ClipStream, MixedClipSource
 from pointworld.train.distributed import DistInfo, barrier, init_distributed, mean_over_processes
 from pointworld.train.loss import pointworld_loss
 from pointworld.train.models import build_model, default_model_config, model_spec
-from pointworld.train.rollout import rollout_forward
+from pointworld.train.rollout import rollout_forward, teacher_forced_windows
 from pointworld.train.schedule import learning_rate
 from pointworld.types import FlowClip
 
@@ -144,6 +144,8 @@ class Trainer:
         self.model = build_model(cfg.model, self.model_cfg).to(self.info.device)
         if not any(p.requires_grad for p in self.model.parameters()):
             raise ValueError(f"model: {cfg.model!r} has no trainable parameters")
+        if cfg.displacement_scale is not None and not hasattr(self.model, "displacement_scale"):
+            raise ValueError(f"displacement_scale: the {cfg.model!r} model has no displacement scale to set")
         self.optimizer = torch.optim.AdamW(
             [p for p in self.model.parameters() if p.requires_grad],
             lr=cfg.lr,
@@ -297,6 +299,9 @@ class Trainer:
                 clips.append(clip)
         size = max(1, self.local_batch)
         batches = [collate_clips(clips[i : i + size]).to(self.info.device) for i in range(0, len(clips), size)]
+        if getattr(self.model_cfg, "horizon", None) == 1 and batches and batches[0].horizon > 1:
+            # A one-step model (autoregressive rollouts) is fitted on the one-step problems it trains on.
+            batches = [window for batch in batches for window in teacher_forced_windows(batch)]
         fit(batches, reduce=self._sum_over_processes if self.info.distributed else None)
 
     def _sum_over_processes(self, values: torch.Tensor) -> torch.Tensor:
@@ -309,6 +314,8 @@ class Trainer:
         cfg, main = self.cfg, self.info.is_main
         if not self.resume():
             self._fit_normalization()
+            if cfg.displacement_scale is not None:  # replaces the fitted RMS
+                self.model.displacement_scale.fill_(cfg.displacement_scale)
         if main:
             self.out.mkdir(parents=True, exist_ok=True)
             atomic_write_text(self.out / "config.json", json.dumps(
