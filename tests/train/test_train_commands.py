@@ -33,6 +33,7 @@ def test_train_then_eval_cli(shard_dir, tmp_path, capsys):
     assert summary["steps"] == 3 and np.isfinite(summary["final_loss"])
     assert (run / "model.safetensors").is_file() and (run / "log.csv").is_file()
     assert summary["eval"]["num_clips"] == 4
+    _check_tensorboard(run, steps=[1, 2, 3])
 
     code = main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--baselines",
                  "zero_motion,gripper_follow,gbnd", "--gbnd-checkpoint", str(run), "--json"])
@@ -45,6 +46,17 @@ def test_train_then_eval_cli(shard_dir, tmp_path, capsys):
     # The model and the gbnd baseline are the same checkpoint here: identical numbers.
     assert result["l2"] == pytest.approx(result["baselines"]["gbnd"]["l2"])
     assert result["baselines"]["zero_motion"]["l2"] > 0
+
+
+def _check_tensorboard(run, steps, evaluated=True):
+    """The run's TensorBoard log holds the training loss at `steps`, once each, and the final evaluation."""
+    accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
+    events = accumulator.EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    # sorted: a resumed run's event file can sort before the killed run's when both start in the same second
+    assert sorted(e.step for e in events.Scalars("train/loss")) == steps
+    if evaluated:
+        assert [e.step for e in events.Scalars("eval/l2_moved")] == steps[-1:]
 
 
 def test_eval_cli_bad_input(shard_dir, capsys):
@@ -99,6 +111,7 @@ def test_kill_9_then_rerun_gives_the_uninterrupted_result(shard_dir, tmp_path, c
     b = load_checkpoint(run / "model.safetensors")[0]
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    _check_tensorboard(run, steps=list(range(1, 9)), evaluated=False)  # rows past the checkpoint purged
 
 
 def test_eval_cli_reads_the_inference_checkpoint_format(shard_dir, tmp_path, capsys):
@@ -178,8 +191,9 @@ def test_train_cli_autoregressive_pointworld_then_eval(shard_dir, tmp_path, caps
     run = tmp_path / "run"
     assert main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "2",
                  "--batch-size", "2", "--rollout", rollout, "--self-feeding-warmup", "1", "--no-progress",
-                 "--json"]) == 0
-    assert np.isfinite(json.loads(capsys.readouterr().out)["final_loss"])
+                 "--eval-data", str(shard_dir), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert np.isfinite(summary["final_loss"]) and summary["eval"]["num_clips"] == 4
     assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["num_clips"] == 4 and len(result["l2_moved_per_step"]) == 3

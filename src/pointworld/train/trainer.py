@@ -5,7 +5,7 @@ A run folder holds:
     checkpoints/step_XXXXXXXX.safetensors   the last `keep_checkpoints` training checkpoints
     log.csv                         one row per `log_every` steps (always on)
     eval.csv                        one row per periodic evaluation (when eval data is given)
-    tensorboard/                    event files, only when torch.utils.tensorboard imports
+    tensorboard/                    TensorBoard event files (train/* and eval/* scalars), with the `tensorboard` extra
     model.safetensors               the final weights + config (no optimiser), for eval / demo / shipping
 
 Optimiser: AdamW with the tables' single weight decay (1e-2) on every trainable parameter, norms and
@@ -95,12 +95,13 @@ def _fmt(value: Any) -> str:
     return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
-def _tensorboard(folder: Path):
+def _tensorboard(folder: Path, step: int):
+    """A SummaryWriter into `folder` that hides events at or past `step` from earlier runs, or None."""
     try:
         from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is optional; CSV is the always-on log
+    except ImportError:  # the `tensorboard` extra is optional; CSV is the always-on log
         return None
-    return SummaryWriter(str(folder))
+    return SummaryWriter(str(folder), purge_step=step if step > 0 else None)
 
 
 class Trainer:
@@ -162,6 +163,7 @@ class Trainer:
         self.step = 0
         self.elapsed = 0.0
         self.resumed_from: int | None = None
+        self.writer = None  # TensorBoard SummaryWriter while run() is running (main process, extra installed)
 
     # -- state -----------------------------------------------------------------------------------
 
@@ -259,18 +261,22 @@ class Trainer:
             return None
         result = None
         if self.info.is_main:
-            from pointworld.eval.runner import evaluate_models
+            from pointworld.eval.runner import evaluate_models, make_strategy
 
             self.model.eval()
             with torch.no_grad():
                 res = evaluate_models(
                     {"model": self.model}, self.eval_clips(), EvalConfig(), self.info.device,
                     max_clips=self.cfg.eval_max_clips,
+                    strategies={"model": make_strategy(self.model, None)},  # a one-step model is rolled out
                 )
             self.model.train()
             result = res["model"]
             row = {k: result[k] for k in EVAL_COLUMNS if k != "step"}
             CsvLog(self.out / "eval.csv", EVAL_COLUMNS).append(dict(row, step=self.step))
+            if self.writer is not None:
+                for k in ("l2", "l2_moved", "l2_static"):
+                    self.writer.add_scalar(f"eval/{k}", result[k], self.step)
         barrier()
         return result
 
@@ -324,7 +330,8 @@ class Trainer:
         if main:
             log.truncate_after(self.step)
             CsvLog(self.out / "eval.csv", EVAL_COLUMNS).truncate_after(self.step)
-        writer = _tensorboard(self.out / "tensorboard") if main else None
+        # purge_step: on resume, TensorBoard hides what a killed run logged past the checkpoint (as the CSVs drop it).
+        self.writer = writer = _tensorboard(self.out / "tensorboard", self.step) if main else None
         bar = tqdm(total=cfg.steps, initial=self.step, disable=not (self.progress and main), unit="step",
                    dynamic_ncols=True)
         self.model.train()
@@ -349,15 +356,16 @@ class Trainer:
                     last_eval = self._evaluate()
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save()
+            if self.resumed_from != cfg.steps or not (self.out / "model.safetensors").exists():
+                last_eval = self._evaluate() or last_eval
+                meta = {k: v for k, v in self._meta().items() if k != "data"}  # collective: every rank
+                if main:
+                    save_checkpoint(self.out / "model.safetensors", self.model.state_dict(), None, meta)
         finally:
             bar.close()
             if writer is not None:
                 writer.close()
-        if self.resumed_from != cfg.steps or not (self.out / "model.safetensors").exists():
-            last_eval = self._evaluate() or last_eval
-            meta = {k: v for k, v in self._meta().items() if k != "data"}  # collective: every rank
-            if main:
-                save_checkpoint(self.out / "model.safetensors", self.model.state_dict(), None, meta)
+            self.writer = None
         barrier()
         return {
             "out": str(self.out),
