@@ -16,10 +16,13 @@ def _mm(value) -> str:
 def tables(result: dict) -> str:
     rows = {"PointWorld tiny (shipped)": result, **result.get("baselines", {})}
     zero = result.get("baselines", {}).get("zero_motion", {}).get("l2_moved")
-    out = ["| model | l2 (mm) | l2_moved (mm) | l2_static (mm) | l2_moved / zero_motion | clips |",
+    out = ["| model | l2 (mm) | l2_moved (mm) | l2_static (mm) | l2_moved / zero_motion [95 % CI] | clips |",
            "|---|---|---|---|---|---|"]  # fmt: skip
     for name, r in rows.items():
         ratio = f"{r['l2_moved'] / zero:.3f}" if zero and r.get("l2_moved") is not None else "n/a"
+        if "l2_moved_vs_zero_motion" in r:  # paired bootstrap over clips (pointworld eval)
+            low, high = r["l2_moved_vs_zero_motion"]["ci"]
+            ratio += f" [{low:.3f}, {high:.3f}]"
         out.append(f"| {name} | {_mm(r.get('l2'))} | {_mm(r.get('l2_moved'))} | {_mm(r.get('l2_static'))} | "
                    f"{ratio} | {r.get('num_clips')} |")  # fmt: skip
     horizon = len(result.get("l2_moved_per_step", []))

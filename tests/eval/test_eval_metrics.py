@@ -114,3 +114,31 @@ def test_runner_rejects_clips_without_ground_truth(rng):
     clip = dataclasses.replace(random_flow_clip(rng, num_points=10, horizon=2), future_positions=None, visibility=None)
     with pytest.raises(ValueError, match="ground-truth"):
         evaluate_models({"zero": ZeroMotion()}, [clip], EvalConfig())
+
+
+def test_ratio_with_ci_is_the_ratio_of_clip_means_and_its_bootstrap_interval():
+    from pointworld.eval.metrics import ratio_with_ci
+
+    reference = np.array([2.0, 4.0, np.nan, 6.0])
+    same_shape = ratio_with_ci(0.5 * reference, reference)  # every clip halved: no spread at all
+    assert same_shape["ratio"] == pytest.approx(0.5) and same_shape["ci"] == pytest.approx([0.5, 0.5])
+    assert same_shape["num_clips"] == 3
+    mixed = ratio_with_ci(np.array([1.0, 4.0, 1.0, 1.0]), reference)  # clip ratios 0.5, 1, -, 1/6
+    assert mixed["ratio"] == pytest.approx(6.0 / 12.0)
+    low, high = mixed["ci"]
+    assert 1 / 6 <= low < mixed["ratio"] < high <= 1.0  # the interval spans the clips' own ratios
+    assert np.isnan(ratio_with_ci(np.array([np.nan]), np.array([1.0]))["ratio"])
+    with pytest.raises(ValueError, match="one number per clip"):
+        ratio_with_ci(np.ones(3), np.ones(4))
+
+
+def test_runner_reports_the_ratio_to_zero_motion_per_model(rng):
+    clips = [random_flow_clip(rng, num_points=50, horizon=4, domain="sim") for _ in range(4)]
+    for c in clips:
+        c.future_positions[:, :10] += 0.05
+    res = evaluate_models({"zero_motion": ZeroMotion(), "same": ZeroMotion()}, iter(clips), EvalConfig())
+    assert "l2_moved_vs_zero_motion" not in res["zero_motion"]
+    block = res["same"]["l2_moved_vs_zero_motion"]
+    assert block["ratio"] == pytest.approx(res["same"]["l2_moved"] / res["zero_motion"]["l2_moved"])
+    assert block["ratio"] == pytest.approx(1.0) and block["num_clips"] == 4
+    assert len(res["same"]["l2_moved_per_clip"]) == 4

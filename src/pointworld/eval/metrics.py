@@ -78,9 +78,15 @@ class MetricAccumulator:
     def num_clips(self) -> int:
         return len(self.curves["all"])
 
+    def per_clip(self, split: str) -> np.ndarray:
+        """(clips,) the per-clip number of `split` (its mean over steps), NaN where the clip has none."""
+        if not self.curves[split]:
+            return np.zeros(0)
+        return np.array([_nanmean(c) for c in self.curves[split]], dtype=np.float64)
+
     def summary(self) -> dict[str, Any]:
         """{'l2', 'l2_moved', 'l2_static' (floats, NaN if undefined), their '_per_step' lists, 'num_clips',
-        'num_clips_moved' (clips with at least one mover)}."""
+        'num_clips_moved' (clips with at least one mover), 'l2_moved_per_clip' (None where undefined)}."""
         out: dict[str, Any] = {}
         for split in SPLITS:
             key = "l2" if split == "all" else f"l2_{split}"
@@ -92,4 +98,31 @@ class MetricAccumulator:
             out[f"{key}_per_step"] = [float(v) for v in _nanmean(stack, axis=0)]
         out["num_clips"] = self.num_clips
         out["num_clips_moved"] = int(sum(not np.isnan(c).all() for c in self.curves["moved"]))
+        out["l2_moved_per_clip"] = [None if np.isnan(v) else float(v) for v in self.per_clip("moved")]
         return out
+
+
+def ratio_with_ci(
+    values: np.ndarray, reference: np.ndarray, resamples: int = 2000, level: float = 0.95, seed: int = 0
+) -> dict[str, Any]:
+    """mean(values) / mean(reference) over the clips where both are defined, with a paired bootstrap interval.
+
+    values, reference: (clips,) per-clip numbers of two models on the same clips (NaN = undefined). The
+    interval resamples clips with replacement (both models together) and takes the central `level` share
+    of the resampled ratios; it shows how much the ratio depends on which clips were drawn. Returns
+    {'ratio', 'ci': [low, high], 'level', 'num_clips'}; the ratio is NaN when no clip has both numbers.
+    """
+    values, reference = np.asarray(values, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    if values.shape != reference.shape or values.ndim != 1:
+        raise ValueError(f"values: expected one number per clip like reference {reference.shape}, got {values.shape}")
+    both = ~np.isnan(values) & ~np.isnan(reference)
+    a, b = values[both], reference[both]
+    if len(a) == 0 or b.sum() <= 0:
+        return {"ratio": float("nan"), "ci": [float("nan"), float("nan")], "level": level, "num_clips": int(len(a))}
+    draws = np.random.default_rng(seed).integers(0, len(a), size=(resamples, len(a)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = a[draws].sum(axis=1) / b[draws].sum(axis=1)
+    tail = 100 * (1 - level) / 2
+    low, high = np.nanpercentile(ratios, [tail, 100 - tail])
+    return {"ratio": float(a.sum() / b.sum()), "ci": [float(low), float(high)], "level": level,
+            "num_clips": int(len(a))}

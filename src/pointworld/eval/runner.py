@@ -18,9 +18,11 @@ from torch import nn
 from pointworld.config import EvalConfig
 from pointworld.data.collate import collate_clips
 from pointworld.eval.expert_filter import ExpertFilter
-from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
+from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors, ratio_with_ci
 from pointworld.train.rollout import model_horizon, sliding_window_rollout
 from pointworld.types import FlowClip, PackedBatch
+
+REFERENCE = "zero_motion"  # the baseline whose l2_moved every other model is compared with, as a ratio
 
 Strategy = Callable[[nn.Module, PackedBatch], tuple[torch.Tensor, torch.Tensor]]
 
@@ -87,8 +89,10 @@ def evaluate_models(
     strategies: dict[str, Strategy] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Evaluate every model on the same clips. Returns {name: summary}, each summary holding l2, l2_moved,
-    l2_static, their *_per_step curves, num_clips, num_clips_moved and, with an expert filter, 'filtered'
-    (the same keys on expert-trusted point-steps only)."""
+    l2_static, their *_per_step curves, num_clips, num_clips_moved, l2_moved_per_clip and, with an expert
+    filter, 'filtered' (the same keys on expert-trusted point-steps only). When 'zero_motion' is among the
+    models, every other one also gets 'l2_moved_vs_zero_motion': its l2_moved over zero_motion's with a
+    95 % paired bootstrap interval over clips (metrics.ratio_with_ci)."""
     if not models:
         raise ValueError("models: nothing to evaluate")
     strategies = strategies or {}
@@ -115,4 +119,7 @@ def evaluate_models(
         out[name] = plain[name].summary()
         if filtered is not None:
             out[name]["filtered"] = filtered[name].summary()
+        if name != REFERENCE and REFERENCE in models:
+            out[name][f"l2_moved_vs_{REFERENCE}"] = ratio_with_ci(
+                plain[name].per_clip("moved"), plain[REFERENCE].per_clip("moved"))
     return out
