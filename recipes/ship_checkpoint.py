@@ -24,7 +24,8 @@ from pointworld.model.inference import WorldModel, save_model
 from pointworld.train.models import load_trained_model, resolve_checkpoint
 
 STAT_BUFFERS = ("scene_mean", "scene_std", "robot_mean", "robot_std", "displacement_scale")
-EVAL_KEYS = ("l2", "l2_moved", "l2_static", "l2_moved_per_step", "num_clips", "num_clips_moved")
+EVAL_KEYS = ("l2", "l2_moved", "l2_static", "l2_moved_per_step", "num_clips", "num_clips_moved",
+             "l2_moved_vs_zero_motion")
 
 
 def main(argv: list[str]) -> int:

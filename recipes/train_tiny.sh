@@ -6,14 +6,16 @@
 # Every step resumes when rerun (generation and training both pick up where they stopped). Wall times of
 # the run that produced the shipped checkpoint are in recipes/RESULTS.md (2 shared CPU cores, other jobs
 # running beside it). Steps:
-#   1. simulated data with `pointworld sim generate`: training and evaluation clips from disjoint seeds
-#      (seed 1 and seed 2; the demo's scene uses seed 7, so neither recipe split contains it);
+#   1. simulated data with `pointworld sim generate` from three disjoint seeds: training (seed 1), test
+#      (seed 2, only for the reported numbers) and validation (seed 3, for choices such as how many cycles
+#      to train); the demo's scene uses seed 7, so no split contains it;
 #   2. the PointWorld model, preset tiny (the paper's architecture: PTv3 backbone over scene + robot points
 #      of all steps, per-point head with H = 10 displacements and log-variances), trained with the paper's
 #      loss, AdamW + warm-up/cosine; the trainer fits the input normalisation on the first 64 training
 #      clips before step 0;
-#   3. the GBND baseline with the same data, loss, steps, batch size and learning rate (`pointworld train`);
-#   4. `pointworld eval --json` of the model and the baselines on the held-out clips;
+#   3. the GBND baseline with the same data, loss, steps, batch size and learning rate (`pointworld train`),
+#      both evaluated on the validation clips at the end of every cosine cycle;
+#   4. `pointworld eval --json` of the model and the baselines on the held-out test clips;
 #   5. the final weights converted to the inference format (safetensors + config.json + statistics) and
 #      copied into src/pointworld/checkpoints/tiny.
 set -euo pipefail
@@ -25,25 +27,27 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONHASHSEED=0
 # One thread per training process: the two trainings share the 2 cores (oversubscribing only slows both).
 export OMP_NUM_THREADS=1
 
-STEPS=2400        # optimiser steps of the first cosine cycle, both models
-STEPS_FINAL=4400  # the run is then resumed to this many steps (a second, warm-restarted cosine cycle)
+CYCLES="2400 4400 6000"  # the run is resumed to each total in turn: three warm-restarted cosine cycles
 BATCH=2           # clips per step
 LR=5e-4           # peak AdamW learning rate (the paper's 1e-4 is for large models and long runs)
 WARMUP=50
 TRAIN_CLIPS=320   # ~11 min at ~29 clips/min with 2 workers
-EVAL_CLIPS=32
+TEST_CLIPS=96
+VAL_CLIPS=32
 
 mkdir -p "$WORK"
-# 1. data (measured: 69 s + 746 s)
-$PW sim generate --out "$WORK/data/eval_s2" --num-clips $EVAL_CLIPS --seed 2 --workers 2 --json \
-    > "$WORK/gen_eval.json"
+# 1. data (measured: 291 s + 93 s + 746 s)
+$PW sim generate --out "$WORK/data/test_s2" --num-clips $TEST_CLIPS --seed 2 --workers 2 --json \
+    > "$WORK/gen_test.json"
+$PW sim generate --out "$WORK/data/val_s3" --num-clips $VAL_CLIPS --seed 3 --workers 2 --json \
+    > "$WORK/gen_val.json"
 $PW sim generate --out "$WORK/data/train_s1" --num-clips $TRAIN_CLIPS --seed 1 --workers 2 --json \
     > "$WORK/gen_train.json"
 
-# 2 + 3. the two trainings run side by side, one core each (measured: 41 min per cycle-1 run, then 31-32 min
-#        for the resumed second cycle, on the shared 2 cores). Rerunning a `train` command with a larger
+# 2 + 3. the two trainings run side by side, one core each (measured: 41 min for cycle 1, 32 and 31 min for
+#        the resumed cycles 2 and 3, on the shared 2 cores). Rerunning a `train` command with a larger
 #        --steps resumes its run exactly from the newest checkpoint; the cosine schedule is then that of the
-#        new total, so the learning rate restarts at ~2.2e-4 at step 2400 (how the shipped model was made).
+#        new total, so the learning rate restarts (at 2.2e-4 at step 2400, 8.7e-5 at step 4400).
 train_both() {
     local steps=$1
     local common=(--data "$WORK/data/train_s1" --steps "$steps" --batch-size $BATCH --lr $LR
@@ -57,11 +61,14 @@ train_both() {
     wait $pid_pw
     wait $pid_gbnd
 }
-train_both $STEPS
-train_both $STEPS_FINAL
+for steps in $CYCLES; do
+    train_both "$steps"
+    $PW eval --checkpoint "$WORK/pointworld_tiny" --data "$WORK/data/val_s3" \
+        --baselines zero_motion,gripper_follow,gbnd --gbnd-checkpoint "$WORK/gbnd" --json > "$WORK/val_$steps.json"
+done
 
-# 4. evaluation on the held-out clips (seed 2), model + all three baselines (~15 s)
-$PW eval --checkpoint "$WORK/pointworld_tiny" --data "$WORK/data/eval_s2" \
+# 4. evaluation on the held-out test clips (seed 2), model + all three baselines (~40 s)
+$PW eval --checkpoint "$WORK/pointworld_tiny" --data "$WORK/data/test_s2" \
     --baselines zero_motion,gripper_follow,gbnd --gbnd-checkpoint "$WORK/gbnd" --json > "$WORK/eval.json"
 $PY recipes/results_table.py "$WORK/eval.json"
 
