@@ -53,8 +53,7 @@ def _check_tensorboard(run, steps, evaluated=True):
     accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     events = accumulator.EventAccumulator(str(run / "tensorboard"))
     events.Reload()
-    # sorted: a resumed run's event file can sort before the killed run's when both start in the same second
-    assert sorted(e.step for e in events.Scalars("train/loss")) == steps
+    assert [e.step for e in events.Scalars("train/loss")] == steps
     if evaluated:
         assert [e.step for e in events.Scalars("eval/l2_moved")] == steps[-1:]
 
@@ -105,6 +104,9 @@ def test_kill_9_then_rerun_gives_the_uninterrupted_result(shard_dir, tmp_path, c
     if killed:
         assert latest_checkpoint(run / "checkpoints") is not None
         assert not (run / "model.safetensors").exists()
+    # TensorBoard orders event files by the second they were opened in: resume in a later second, as any
+    # real resume does, so that the rerun's file sorts after the killed run's.
+    time.sleep(1.1)
     assert main(argv(run)) == 0
     capsys.readouterr()
     a = load_checkpoint(tmp_path / "full" / "model.safetensors")[0]

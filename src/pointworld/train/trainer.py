@@ -96,12 +96,13 @@ def _fmt(value: Any) -> str:
 
 
 def _tensorboard(folder: Path, step: int):
-    """A SummaryWriter into `folder` that hides events at or past `step` from earlier runs, or None."""
+    """A SummaryWriter into `folder` that hides events past `step` (the resumed checkpoint's step) from
+    earlier runs, or None."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # the `tensorboard` extra is optional; CSV is the always-on log
         return None
-    return SummaryWriter(str(folder), purge_step=step if step > 0 else None)
+    return SummaryWriter(str(folder), purge_step=step + 1 if step > 0 else None)
 
 
 class Trainer:
