@@ -20,7 +20,8 @@ COMMON=(--preset tiny --data "$WORK/data/train_s1" --batch-size 2 --lr 5e-4 --wa
         --checkpoint-every 50 --log-every 10 --no-progress --json)
 train() { local name=$1; shift; $PW train --out "$OUT/$name" "${COMMON[@]}" "$@" > "$OUT/$name.json"; }
 
-# 1. training, all seven side by side (one thread each; measured ~70 min on 2 shared cores)
+# 1. training, all seven side by side (one thread each; measured: camera models ~40 min, rollout models
+#    ~80 min wall on 2 shared cores)
 train rollout_chunked --steps 500 --max-scene-points 3000 &
 train rollout_teacher_forcing --steps 500 --max-scene-points 3000 --rollout teacher_forcing &
 train rollout_self_feeding --steps 500 --max-scene-points 3000 --rollout self_feeding --self-feeding-warmup 150 &
