@@ -14,18 +14,20 @@ TRAIN_CAMERAS = ("1", "2", "3", "random")
 TEST_CAMERAS = ("1", "2", "3")
 
 
-def _ratio(result: dict) -> float:
-    """The model's l2_moved over zero_motion's on the same points."""
-    return result["l2_moved"] / result["baselines"]["zero_motion"]["l2_moved"]
+def _ratio(result: dict, interval: bool = False) -> str:
+    """The model's l2_moved over zero_motion's on the same points (as `pointworld eval` reports it)."""
+    block = result["l2_moved_vs_zero_motion"]
+    low, high = block["ci"]
+    return f"{block['ratio']:.3f}" + (f" [{low:.3f}, {high:.3f}]" if interval else "")
 
 
 def rollout_table(folder: Path) -> str:
-    out = ["| training rollout | l2 (mm) | l2_moved (mm) | l2_static (mm) | l2_moved / zero_motion |",
+    out = ["| training rollout | l2 (mm) | l2_moved (mm) | l2_static (mm) | l2_moved / zero_motion [95 % CI] |",
            "|---|---|---|---|---|"]  # fmt: skip
     for mode in ROLLOUTS:
         r = json.loads((folder / f"eval_rollout_{mode}.json").read_text())
         out.append(f"| {mode} | {1000 * r['l2']:.2f} | {1000 * r['l2_moved']:.2f} | {1000 * r['l2_static']:.2f} | "
-                   f"{_ratio(r):.3f} |")  # fmt: skip
+                   f"{_ratio(r, interval=True)} |")  # fmt: skip
     return "\n".join(out)
 
 
@@ -36,7 +38,7 @@ def camera_table(folder: Path) -> str:
         cells = []
         for test in TEST_CAMERAS:
             r = json.loads((folder / f"eval_cams_{train}_test_{test}.json").read_text())
-            cells.append(f"{1000 * r['l2_moved']:.2f} ({_ratio(r):.3f})")
+            cells.append(f"{1000 * r['l2_moved']:.2f} ({_ratio(r)})")
         out.append(f"| {train} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 

@@ -8,6 +8,10 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
+
+from pointworld.eval.metrics import ratio_with_ci
+
 
 def _mm(value) -> str:
     return "n/a" if value is None else f"{1000 * value:.2f}"
@@ -31,7 +35,20 @@ def tables(result: dict) -> str:
             "|---|" + "---|" * horizon]  # fmt: skip
     for name, r in rows.items():
         out.append(f"| {name} | " + " | ".join(_mm(v) for v in r.get("l2_moved_per_step", [])) + " |")
+    gbnd = result.get("baselines", {}).get("gbnd")
+    if gbnd is not None and "l2_moved_per_clip" in result:
+        out += ["", paired_line(result["l2_moved_per_clip"], gbnd["l2_moved_per_clip"], "GBND")]
     return "\n".join(out)
+
+
+def paired_line(model: list, other: list, name: str) -> str:
+    """The model's l2_moved over another model's on the same clips, with its interval and the clip wins."""
+    a = np.array([np.nan if v is None else v for v in model])
+    b = np.array([np.nan if v is None else v for v in other])
+    r = ratio_with_ci(a, b)
+    both = ~np.isnan(a) & ~np.isnan(b)
+    return (f"model l2_moved / {name}'s, paired over clips: {r['ratio']:.3f} [{r['ci'][0]:.3f}, {r['ci'][1]:.3f}]; "
+            f"lower on {int((a[both] < b[both]).sum())} of {int(both.sum())} clips with moving points")
 
 
 if __name__ == "__main__":

@@ -306,14 +306,12 @@ def _tuples(value: Any) -> Any:
     return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
 
 
-def run_preprocess_config(train_config: TrainConfig | dict | None) -> PreprocessConfig:
+def run_preprocess_config(train_config: dict | None) -> PreprocessConfig:
     """The preprocessing a run trains and is evaluated with: Table 1 plus the run's overrides.
 
-    train_config: the run's TrainConfig, its dict form (checkpoint metadata), or None (a checkpoint that
-    records no training run, e.g. the shipped inference format): Table 1 as it is.
+    train_config: the run's TrainConfig as a dict (dataclasses.asdict, as checkpoints store it; keys a run
+    predates count as unset), or None for a checkpoint that records no training run (the shipped inference
+    format): Table 1 as it is.
     """
-    if train_config is None:
-        return PreprocessConfig()
-    get = train_config.get if isinstance(train_config, dict) else lambda k: getattr(train_config, k)
-    overrides = {k: get(k) for k in ("voxel_size", "max_scene_points") if get(k) is not None}
-    return dataclasses.replace(PreprocessConfig(), **overrides)
+    overrides = {k: v for k, v in (train_config or {}).items() if k in ("voxel_size", "max_scene_points")}
+    return dataclasses.replace(PreprocessConfig(), **{k: v for k, v in overrides.items() if v is not None})

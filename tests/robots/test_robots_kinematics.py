@@ -74,3 +74,11 @@ def test_fk_rejects_wrong_width():
     tree = get_embodiment("free_2f85").tree
     with pytest.raises(ValueError, match="nq"):
         tree.forward(torch.zeros(2, tree.nq + 1))
+
+
+def test_body_index_matches_mujoco_and_names_unknown_bodies():
+    emb = get_embodiment("droid_panda_2f85")
+    name = mujoco.mj_id2name(emb.model, mujoco.mjtObj.mjOBJ_BODY, 5)
+    assert emb.tree.body_index(name) == 5  # tree bodies are indexed as MuJoCo's (0 = world)
+    with pytest.raises(ValueError, match="no body named 'nope'"):
+        emb.tree.body_index("nope")

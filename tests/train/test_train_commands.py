@@ -163,6 +163,7 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     """--max-scene-points / --voxel-size reach the training data, are saved with the run and read back by eval;
     --displacement-scale replaces the fitted scale."""
     from pointworld.config import run_preprocess_config
+    from pointworld.train.commands import open_shards
     from pointworld.train.models import load_trained_model
 
     run = tmp_path / "run"
@@ -176,6 +177,10 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     assert float(model.displacement_scale) == pytest.approx(0.05)
     pre = run_preprocess_config(meta["train_config"])
     assert (pre.max_scene_points, pre.voxel_size) == (20, 0.02)
+    # The recorded preprocessing is what the data path applies (the random clips hold more than 20 points).
+    capped = next(iter(open_shards(str(shard_dir), train=False, seed=0, num_cameras=None, preprocess=pre)))
+    full = next(iter(open_shards(str(shard_dir), train=False, seed=0, num_cameras=None)))
+    assert len(capped.scene.points) == 20 < len(full.scene.points)
 
     assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
@@ -202,10 +207,13 @@ def test_train_cli_autoregressive_pointworld_then_eval(shard_dir, tmp_path, caps
 
 
 def test_run_preprocess_config_defaults_to_table_1():
+    import dataclasses
+
     from pointworld.config import PreprocessConfig, TrainConfig, run_preprocess_config
 
     assert run_preprocess_config(None) == PreprocessConfig()
-    assert run_preprocess_config(TrainConfig()) == PreprocessConfig()
+    assert run_preprocess_config(dataclasses.asdict(TrainConfig())) == PreprocessConfig()
+    assert run_preprocess_config({"steps": 5}) == PreprocessConfig()  # a run from before the overrides
     assert run_preprocess_config({"voxel_size": None, "max_scene_points": 99}).max_scene_points == 99
 
 

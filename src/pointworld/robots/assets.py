@@ -231,11 +231,6 @@ def _panda_xml() -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def panda_spec() -> mujoco.MjSpec:
-    """A fresh MjSpec of the bare Franka Panda arm (base at the origin, joints joint1..joint7)."""
-    return mujoco.MjSpec.from_string(_panda_xml())
-
-
 def panda_2f85_spec() -> mujoco.MjSpec:
     """The DROID embodiment: Panda with the 2F-85 attached at the flange body `right_hand`.
 

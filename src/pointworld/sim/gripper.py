@@ -36,11 +36,6 @@ def quat_from_axes(pointing: np.ndarray, closing: np.ndarray) -> np.ndarray:
     return matrix_to_quat(R)
 
 
-def closing_axis(yaw: float) -> np.ndarray:
-    """(3,) world direction along which the fingers close for a top-down pose with `yaw`."""
-    return np.array([np.sin(yaw), -np.cos(yaw), 0.0])
-
-
 def yaw_for_closing_axis(direction: np.ndarray) -> float:
     """A yaw whose closing axis is parallel to the horizontal `direction`."""
     return float(np.arctan2(direction[0], -direction[1]))

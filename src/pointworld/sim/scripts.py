@@ -72,10 +72,6 @@ def _wp(t, tcp, yaw_or_quat, openness) -> Waypoint:
     return Waypoint(float(t), np.asarray(tcp, dtype=float), quat, float(openness))
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(np.linalg.norm(v), 1e-9)
-
-
 def _random_dir(rng: np.random.Generator) -> np.ndarray:
     a = rng.uniform(-np.pi, np.pi)
     return np.array([np.cos(a), np.sin(a), 0.0])

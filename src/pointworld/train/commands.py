@@ -134,7 +134,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
-    preprocess = run_preprocess_config(cfg)
+    preprocess = run_preprocess_config(dataclasses.asdict(cfg))
     sources = [
         open_shards(d, train=True, seed=cfg.seed + i, num_cameras=args.num_cameras, augment=not args.no_augment,
                     preprocess=preprocess)
