@@ -73,26 +73,6 @@ def tcp_to_mount(poses_tcp: np.ndarray | torch.Tensor) -> np.ndarray | torch.Ten
     return out
 
 
-def _matrix_to_quat_wxyz(R: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotations -> (..., 4) unit quaternions [w, x, y, z] (Shepperd's branch by largest term)."""
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    trace = m00 + m11 + m22
-    cands = torch.stack(
-        [
-            torch.stack([1 + trace, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-            torch.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-            torch.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0], 1 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1]], -1),
-            torch.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 - m00 - m11 + m22], -1),
-        ],
-        dim=-2,
-    )  # (..., 4, 4): row b is 4 q_b q (up to scale) for the branch with the largest diagonal term
-    diag = torch.stack([trace, m00, m11, m22], -1)  # (..., 4)
-    best = diag.argmax(-1, keepdim=True)
-    q = torch.take_along_dim(cands, best[..., None].expand(*best.shape, 4), dim=-2).squeeze(-2)
-    q = q / q.norm(dim=-1, keepdim=True)
-    return torch.where(q[..., :1] < 0, -q, q)
-
-
 @dataclass(frozen=True)
 class CandidateFlows:
     """Robot flows of K candidates over frames start..stop as batched tensors.
@@ -120,8 +100,13 @@ class CandidateFlows:
 def robot_flows_for(
     candidates: Candidates, start: int = 0, stop: int | None = None, num_points: int | None = None
 ) -> CandidateFlows:
-    """Gripper surface points of every candidate over frames start..stop (inclusive), by one batched FK
-    call of the free_2f85 embodiment: positions/normals (K, T, R, 3) with T = stop - start + 1."""
+    """Gripper surface points of every candidate over frames start..stop (inclusive) by FK of the free_2f85
+    embodiment: positions/normals (K, T, R, 3) with T = stop - start + 1.
+
+    The gripper's shape depends on its openness only, so FK runs once per distinct openness value with the
+    mount at the identity (one batched call), and the K x T mount poses are then applied to the mount-frame
+    points; with the usual fixed openness per task that is one FK evaluation for the whole batch.
+    """
     from pointworld.robots.embodiments import DEFAULT_ROBOT_POINTS, get_embodiment
     from pointworld.robots.gripper_table import finger_qpos
 
@@ -130,18 +115,20 @@ def robot_flows_for(
     emb = get_embodiment("free_2f85")
     sample = emb.surface(DEFAULT_ROBOT_POINTS if num_points is None else num_points)
     K, T = win.poses.shape[:2]
-    mount = torch.as_tensor(tcp_to_mount(win.poses), dtype=torch.float64)  # (K, T, 4, 4)
-    quat = _matrix_to_quat_wxyz(mount[..., :3, :3])  # (K, T, 4)
     opn = np.clip(win.openness, 0.0, 1.0)
-    fingers = torch.as_tensor(finger_qpos(opn.reshape(-1)), dtype=torch.float64).view(K, T, -1)
-    qpos = torch.cat([mount[..., :3, 3], quat, fingers], dim=-1)  # (K, T, 13)
-    link = emb.link_poses(qpos)  # (K, T, nbody, 4, 4)
-    per_point = link[:, :, torch.as_tensor(sample.body)]  # (K, T, R, 4, 4)
-    rot, trans = per_point[..., :3, :3], per_point[..., :3, 3]
+    levels, which = np.unique(opn.reshape(-1), return_inverse=True)  # (U,), (K * T,)
+    identity = np.tile([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (len(levels), 1))  # mount at the origin
+    qpos = torch.as_tensor(np.concatenate([identity, finger_qpos(levels)], axis=-1))  # (U, 13)
+    link = emb.link_poses(qpos)[:, torch.as_tensor(sample.body)]  # (U, R, 4, 4) mount-frame link poses
     pts = torch.as_tensor(sample.points, dtype=torch.float64)
     nrm = torch.as_tensor(sample.normals, dtype=torch.float64)
-    positions = torch.einsum("ktrij,rj->ktri", rot, pts) + trans  # (K, T, R, 3)
-    normals = torch.einsum("ktrij,rj->ktri", rot, nrm)
+    local_p = torch.einsum("urij,rj->uri", link[..., :3, :3], pts) + link[..., :3, 3]  # (U, R, 3)
+    local_n = torch.einsum("urij,rj->uri", link[..., :3, :3], nrm)
+    idx = torch.as_tensor(which).view(K, T)
+    mount = torch.as_tensor(tcp_to_mount(win.poses), dtype=torch.float64)  # (K, T, 4, 4)
+    rot, trans = mount[..., :3, :3], mount[..., :3, 3]
+    positions = torch.einsum("ktij,ktrj->ktri", rot, local_p[idx]) + trans[:, :, None]  # (K, T, R, 3)
+    normals = torch.einsum("ktij,ktrj->ktri", rot, local_n[idx])
     normals = normals / normals.norm(dim=-1, keepdim=True)
     return CandidateFlows(
         positions=positions.float(),
