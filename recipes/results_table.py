@@ -1,4 +1,5 @@
-"""Markdown tables from `pointworld eval --json` output: summary metrics and the per-step ℓ2 on moving points.
+"""Markdown tables from `pointworld eval --json` output: summary metrics, the per-step ℓ2 on moving points,
+and l2_moved per behaviour and per category with each model's ratio to zero_motion on those clips.
 
     python recipes/results_table.py EVAL_JSON
 """
@@ -38,6 +39,31 @@ def tables(result: dict) -> str:
     gbnd = result.get("baselines", {}).get("gbnd")
     if gbnd is not None and "l2_moved_per_clip" in result:
         out += ["", paired_line(result["l2_moved_per_clip"], gbnd["l2_moved_per_clip"], "GBND")]
+    for key in ("behaviour", "category"):
+        if f"by_{key}" in result:
+            out += ["", f"l2_moved per {key} (mm) and its ratio to zero_motion on the same clips [95 % CI]:", "",
+                    group_table(rows, key)]
+    return "\n".join(out)
+
+
+def group_table(rows: dict, key: str) -> str:
+    """One row per group (`by_<key>` of each model): clips with moving points, then each model's l2_moved (mm)
+    with its ratio to zero_motion and interval; a group where no clip has moving points shows n/a."""
+    names = [n for n, r in rows.items() if f"by_{key}" in r]
+    groups = sorted(set().union(*(rows[n][f"by_{key}"] for n in names)))
+    out = [f"| {key} | clips (moving) | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for group in groups:
+        first = rows[names[0]][f"by_{key}"].get(group, {})
+        cells = []
+        for name in names:
+            block = rows[name][f"by_{key}"].get(group, {})
+            cell = _mm(block.get("l2_moved"))
+            ratio = block.get("l2_moved_vs_zero_motion")
+            if ratio and ratio.get("ratio") is not None:
+                cell += f" ({ratio['ratio']:.2f} [{ratio['ci'][0]:.2f}, {ratio['ci'][1]:.2f}])"
+            cells.append(cell)
+        out.append(f"| {group} | {first.get('num_clips')} ({first.get('num_clips_moved')}) | "
+                   + " | ".join(cells) + " |")
     return "\n".join(out)
 
 

@@ -142,3 +142,47 @@ def test_runner_reports_the_ratio_to_zero_motion_per_model(rng):
     assert block["ratio"] == pytest.approx(res["same"]["l2_moved"] / res["zero_motion"]["l2_moved"])
     assert block["ratio"] == pytest.approx(1.0) and block["num_clips"] == 4
     assert len(res["same"]["l2_moved_per_clip"]) == 4
+
+
+class _Shift(nn.Module):
+    """Predicts every scene point moved by a fixed offset: a model with a known, nonzero error."""
+
+    def __init__(self, offset: float) -> None:
+        super().__init__()
+        self.offset = offset
+
+    def forward(self, batch):
+        pos = batch.scene_points[None].expand(batch.horizon, -1, -1) + self.offset
+        return pos, torch.zeros(pos.shape[:2])
+
+
+def test_per_group_metrics_equal_a_direct_computation_on_each_group(rng):
+    groups = [("rigid", "push"), ("rigid", "drag"), ("deformable", "drag"), ("rigid", "push"), (None, "drag")]
+    clips = []
+    for k, (category, behaviour) in enumerate(groups):
+        c = random_flow_clip(rng, num_points=40, horizon=3, domain="sim")
+        c.future_positions[:] = c.scene.points[None]  # no noise: static points stay exactly still
+        c.future_positions[:, : 5 + 3 * k] += 0.02 * (k + 1)  # movers differ per clip, so groups differ
+        c.metadata = {"behaviour": behaviour} if category is None else {"category": category, "behaviour": behaviour}
+        clips.append(c)
+    res = evaluate_models({"zero_motion": ZeroMotion(), "shift": _Shift(0.004)}, iter(clips), EvalConfig(batch_size=2))
+    zero = lambda c: np.broadcast_to(c.scene.points, c.future_positions.shape)  # noqa: E731
+    shift = lambda c: c.scene.points[None] + 0.004 + 0 * c.future_positions  # noqa: E731
+    assert res["shift"]["clip_ids"] == [c.clip_id for c in clips]
+    assert set(res["shift"]["by_category"]) == {"rigid", "deformable", "unknown"}
+    for key, column in (("category", 0), ("behaviour", 1)):
+        for group, block in res["shift"][f"by_{key}"].items():
+            members = [c for c, g in zip(clips, groups) if (g[column] or "unknown") == group]
+            assert block["num_clips"] == len(members) and block["clip_ids"] == [c.clip_id for c in members]
+            for split, metric in (("all", "l2"), ("moved", "l2_moved"), ("static", "l2_static")):
+                assert block[metric] == pytest.approx(_direct_l2(members, shift, 0.01, split), rel=1e-6)
+            ratio = _direct_l2(members, shift, 0.01, "moved") / _direct_l2(members, zero, 0.01, "moved")
+            if len(members) == 1:  # one clip: the mean ratio is the clip's own and the interval collapses on it
+                assert block["l2_moved_vs_zero_motion"]["ci"] == pytest.approx([ratio, ratio])
+            # mean over clips of a ratio of sums = ratio of the two groups' clip means
+            assert block["l2_moved_vs_zero_motion"]["ratio"] == pytest.approx(ratio, rel=1e-6)
+            low, high = block["l2_moved_vs_zero_motion"]["ci"]
+            assert low <= block["l2_moved_vs_zero_motion"]["ratio"] <= high
+    assert "l2_moved_vs_zero_motion" not in res["zero_motion"]["by_behaviour"]["drag"]
+    assert res["zero_motion"]["by_behaviour"]["drag"]["l2_moved"] == pytest.approx(
+        _direct_l2([clips[1], clips[2], clips[4]], zero, 0.01, "moved"), rel=1e-6)

@@ -69,10 +69,12 @@ class MetricAccumulator:
     """Collects per-clip curves and summarises them into the dataset-level JSON keys."""
 
     curves: dict[str, list[np.ndarray]] = field(default_factory=lambda: {s: [] for s in SPLITS})
+    clip_ids: list[str] = field(default_factory=list)  # one per added clip, in order ('' when not given)
 
-    def add(self, clip: dict[str, np.ndarray]) -> None:
+    def add(self, clip: dict[str, np.ndarray], clip_id: str = "") -> None:
         for split in SPLITS:
             self.curves[split].append(np.asarray(clip[split], dtype=np.float64))
+        self.clip_ids.append(clip_id)
 
     @property
     def num_clips(self) -> int:
@@ -86,7 +88,8 @@ class MetricAccumulator:
 
     def summary(self) -> dict[str, Any]:
         """{'l2', 'l2_moved', 'l2_static' (floats, NaN if undefined), their '_per_step' lists, 'num_clips',
-        'num_clips_moved' (clips with at least one mover), 'l2_moved_per_clip' (None where undefined)}."""
+        'num_clips_moved' (clips with at least one mover), 'l2_per_clip', 'l2_moved_per_clip',
+        'l2_static_per_clip' (None where undefined) and 'clip_ids' (the clips of those lists, in order)}."""
         out: dict[str, Any] = {}
         for split in SPLITS:
             key = "l2" if split == "all" else f"l2_{split}"
@@ -98,7 +101,10 @@ class MetricAccumulator:
             out[f"{key}_per_step"] = [float(v) for v in _nanmean(stack, axis=0)]
         out["num_clips"] = self.num_clips
         out["num_clips_moved"] = int(sum(not np.isnan(c).all() for c in self.curves["moved"]))
-        out["l2_moved_per_clip"] = [None if np.isnan(v) else float(v) for v in self.per_clip("moved")]
+        for split in SPLITS:
+            key = "l2" if split == "all" else f"l2_{split}"
+            out[f"{key}_per_clip"] = [None if np.isnan(v) else float(v) for v in self.per_clip(split)]
+        out["clip_ids"] = list(self.clip_ids)
         return out
 
 

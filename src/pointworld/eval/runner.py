@@ -18,6 +18,7 @@ from torch import nn
 from pointworld.config import EvalConfig
 from pointworld.data.collate import collate_clips
 from pointworld.eval.expert_filter import ExpertFilter
+from pointworld.eval.groups import GROUP_KEYS, clip_group, grouped_summaries
 from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors, ratio_with_ci
 from pointworld.train.rollout import model_horizon, sliding_window_rollout
 from pointworld.types import FlowClip, PackedBatch
@@ -92,15 +93,20 @@ def evaluate_models(
     l2_static, their *_per_step curves, num_clips, num_clips_moved, l2_moved_per_clip and, with an expert
     filter, 'filtered' (the same keys on expert-trusted point-steps only). When 'zero_motion' is among the
     models, every other one also gets 'l2_moved_vs_zero_motion': its l2_moved over zero_motion's with a
-    95 % paired bootstrap interval over clips (metrics.ratio_with_ci)."""
+    95 % paired bootstrap interval over clips (metrics.ratio_with_ci). Each summary also holds 'by_category'
+    and 'by_behaviour': {group: the same keys over that group's clips, with l2 and l2_moved ratios to
+    zero_motion on those clips} (eval.groups; clips without the metadata key fall in group 'unknown')."""
     if not models:
         raise ValueError("models: nothing to evaluate")
     strategies = strategies or {}
     plain = {name: MetricAccumulator() for name in models}
     filtered = {name: MetricAccumulator() for name in models} if expert_filter is not None else None
+    groups: dict[str, list[str]] = {key: [] for key in GROUP_KEYS}  # one name per clip, in evaluation order
     for model in models.values():
         model.eval()
     for chunk in _batches(clips, cfg.batch_size, max_clips):
+        for key in GROUP_KEYS:
+            groups[key].extend(clip_group(c.metadata, key) for c in chunk)
         batch = collate_clips(chunk).to(device)
         offsets = batch.scene_offsets.tolist()
         valid = [valid_point_steps(c, cfg) for c in chunk]
@@ -111,12 +117,16 @@ def evaluate_models(
             positions = positions.float().cpu().numpy()
             for b, clip in enumerate(chunk):
                 errors = point_errors(positions[:, offsets[b] : offsets[b + 1]], clip.future_positions)
-                plain[name].add(clip_metrics(errors, valid[b], moved[b]))
+                plain[name].add(clip_metrics(errors, valid[b], moved[b]), clip.clip_id)
                 if filtered is not None:
-                    filtered[name].add(clip_metrics(errors, valid[b] & trusted[b], moved[b]))
+                    filtered[name].add(clip_metrics(errors, valid[b] & trusted[b], moved[b]), clip.clip_id)
+    reference = REFERENCE if REFERENCE in models else None
+    by_group = {key: grouped_summaries(plain, groups[key], reference) for key in GROUP_KEYS}
     out = {}
     for name in models:
         out[name] = plain[name].summary()
+        for key in GROUP_KEYS:
+            out[name][f"by_{key}"] = by_group[key][name]
         if filtered is not None:
             out[name]["filtered"] = filtered[name].summary()
         if name != REFERENCE and REFERENCE in models:
