@@ -9,6 +9,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
+
+from pointworld.errors import CorruptFileError, undecodable_errors
 
 # Modules with a `register(subparsers)` function, in the order their commands appear in --help.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -26,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pointworld",
         description="PointWorld: predict how every 3D point of a scene moves under a planned robot motion.",
     )
+    parser.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error (also accepted after the command)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -45,18 +50,33 @@ def _command_name(argv: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv  # global flag, accepted anywhere on the line
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
     args.command = _command_name(argv) or args.command
     try:
         return int(args.func(args) or 0)
+    except CorruptFileError as exc:
+        # A damaged file: one line naming it (exit 1, as `data verify` reports corruption).
+        return _report(args.command, f"corrupt file: {exc}", 1, debug)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         # Bad input: one clear line, no traceback. Bugs still raise.
-        print(f"pointworld {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return _report(args.command, str(exc), 2, debug)
+    except undecodable_errors() as exc:
+        # A reader that does not name its file yet: still one line, never a traceback for bad bytes.
+        problem = f"a file could not be decoded ({type(exc).__name__}: {exc}); rerun with --debug to see where"
+        return _report(args.command, problem, 1, debug)
     except KeyboardInterrupt:
         print(f"pointworld {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
+
+
+def _report(command: str, problem: str, code: int, debug: bool) -> int:
+    if debug:
+        traceback.print_exc()
+    print(f"pointworld {command}: error: {problem}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

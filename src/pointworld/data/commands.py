@@ -21,8 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     info = data_sub.add_parser(
         "info",
         help="summarise a shard folder: shards, clips, domains, stats",
-        description="Summarise a shard folder from its manifest (reads no shard): shard and clip counts, "
-        "bytes, clips per domain and category, and the generator's stats.",
+        description="Summarise a shard folder from its manifest (reads no shard data; checks that every "
+        "listed shard is there with its recorded size): shard and clip counts, bytes, clips per domain and "
+        "category, and the generator's stats. A missing or truncated shard exits 1 naming it.",
     )
     info.add_argument("dir", help="shard folder (holds manifest.json)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
@@ -40,9 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from pointworld.data.shards import load_manifest
+    from pointworld.data.shards import check_shard_sizes, load_manifest
 
     manifest = load_manifest(args.dir)
+    check_shard_sizes(args.dir, manifest)  # a summary of shards that are not whole would mislead
     result: dict[str, Any] = {
         "dir": args.dir,
         "schema_version": manifest["schema_version"],

@@ -25,7 +25,8 @@ import numpy as np
 import torch
 
 from pointworld.config import PreprocessConfig
-from pointworld.data.shards import decode_clip, load_manifest, read_fields, scan_shard
+from pointworld.data.shards import decode_record, load_manifest, read_fields, scan_shard
+from pointworld.errors import CorruptFileError
 from pointworld.types import RawClip
 
 # Leading words of the seed sequences, so shuffle and per-sample generators never coincide.
@@ -37,7 +38,9 @@ class ShardIndex:
     """Random access to every clip of a shard folder by global index (manifest order).
 
     Reads only the requested record's bytes (tar member offsets are scanned once per shard and
-    cached). Files are opened per read, so an index may be shared with forked worker processes.
+    cached) and checks them against the manifest's per-record digest before decoding, so a damaged
+    shard raises CorruptFileError instead of yielding different numbers. Files are opened per read, so
+    an index may be shared with forked worker processes.
     """
 
     def __init__(self, root: str | os.PathLike) -> None:
@@ -50,9 +53,13 @@ class ShardIndex:
         # clip i lives in shard searchsorted(starts, i, 'right') - 1
         self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self._expected = {e["file"]: e["clip_ids"] for e in manifest["shards"]}
+        # None for a shard listed by a manifest older than per-record digests: read unchecked.
+        self.clip_digests: list[str | None] = [
+            d for e in manifest["shards"] for d in e.get("clip_digests", [None] * e["num_clips"])
+        ]
         for name in self.files:
             if not (self.root / name).is_file():
-                raise ValueError(f"{name}: listed in {self.root}/manifest.json but the file is missing")
+                raise CorruptFileError(self.root / name, f"listed in {self.root}/manifest.json but the file is missing")
         self._spans: dict[str, dict[str, dict[str, tuple[int, int]]]] = {}
 
     def __len__(self) -> int:
@@ -69,7 +76,10 @@ class ShardIndex:
         if name not in self._spans:
             spans = scan_shard(self.root / name)
             if list(spans) != self._expected[name]:
-                raise ValueError(f"{name}: its records do not match the clip ids the manifest lists")
+                raise CorruptFileError(
+                    self.root / name, "its records do not match the clip ids the manifest lists (a shard from "
+                    "another folder, or a damaged manifest?)"
+                )
             self._spans[name] = spans
         return self._spans[name]
 
@@ -79,7 +89,7 @@ class ShardIndex:
         path = self.root / name
         with open(path, "rb") as f:
             fields = read_fields(f, path, clip_id, self._shard_spans(name)[clip_id])
-        return decode_clip(clip_id, fields, where=name)
+        return decode_record(path, clip_id, fields, self.clip_digests[index])
 
     def __getitem__(self, index: int) -> RawClip:
         return self.read(index)

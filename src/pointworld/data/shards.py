@@ -56,6 +56,7 @@ import json
 import os
 import re
 import tarfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -63,6 +64,7 @@ from typing import IO, Any
 import numpy as np
 
 from pointworld.atomic import atomic_open, atomic_write_text
+from pointworld.errors import CorruptFileError
 from pointworld.types import (
     CameraFlows,
     CameraIntrinsics,
@@ -101,6 +103,36 @@ _OPTIONAL_CAMERA_FIELDS = ("initial_segmentation.npy",)
 def shard_file_name(prefix: str, index: int) -> str:
     """`<prefix>-000042.tar` for index 42."""
     return f"{prefix}-{index:06d}.tar"
+
+
+RECORD_DIGEST = "crc32"
+"""Per-record digest the manifest stores (`clip_digests`) and readers check as they stream. CRC-32
+catches every burst error up to 32 bits and random damage with odds 1 - 2^-32 at ~4 GB/s, where sha256
+(kept for whole shards, which `pointworld data verify` checks) runs at ~0.6 GB/s here; not a defence
+against deliberate tampering (benchmarks/shard_read.py measures the cost)."""
+
+
+def record_digest(fields: dict[str, bytes]) -> str:
+    """'crc32:<8 hex>' of one record: every member's name, size and bytes, in sorted member order (so a
+    swapped, renamed, resized or flipped member changes it)."""
+    crc = 0
+    for field in sorted(fields):
+        data = fields[field]
+        crc = zlib.crc32(f"{field}\0{len(data)}\0".encode(), crc)
+        crc = zlib.crc32(data, crc)
+    return f"{RECORD_DIGEST}:{crc:08x}"
+
+
+def check_record_digest(path: Path, clip_id: str, fields: dict[str, bytes], expected: str | None) -> None:
+    """Raise CorruptFileError when a record's bytes do not match the manifest's digest (None: unchecked)."""
+    if expected is None:
+        return
+    got = record_digest(fields)
+    if got != expected:
+        raise CorruptFileError(
+            path, f"clip {clip_id}: record checksum mismatch ({got}, manifest {expected}); the shard is "
+            "damaged: run `pointworld data verify` on its folder, regenerate or restore it"
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -344,14 +376,15 @@ def scan_shard(path: str | os.PathLike) -> dict[str, dict[str, tuple[int, int]]]
                 last = key
             end = tar.offset
     except (tarfile.TarError, EOFError) as exc:
-        raise ValueError(f"{path.name}: truncated or corrupt tar ({exc})") from None
+        raise CorruptFileError(path, f"truncated or corrupt tar ({exc})") from None
+    except ValueError as exc:  # the checks above: say which file, in full
+        raise _as_corrupt(path, exc) from None
     with open(path, "rb") as f:
         f.seek(end)
         marker = f.read(2 * tarfile.BLOCKSIZE)
     if len(marker) < 2 * tarfile.BLOCKSIZE or marker.count(0) != len(marker):
-        raise ValueError(
-            f"{path.name}: truncated or corrupt tar (no valid member header or end-of-archive marker "
-            f"at byte {end})"
+        raise CorruptFileError(
+            path, f"truncated or corrupt tar (no valid member header or end-of-archive marker at byte {end})"
         )
     return records
 
@@ -365,25 +398,50 @@ def read_fields(
         f.seek(offset)
         data = f.read(size)
         if len(data) != size:
-            raise ValueError(f"{path.name}: truncated tar (clip {clip_id}, field {field} is cut short)")
+            raise CorruptFileError(path, f"truncated tar (clip {clip_id}, field {field} is cut short)")
         fields[field] = data
     return fields
 
 
-def read_shard(path: str | os.PathLike) -> Iterator[RawClip]:
-    """Yield the RawClips of one shard in record order. Corrupt data raises ValueError naming the file."""
+def _as_corrupt(path: Path, exc: ValueError) -> CorruptFileError:
+    """A ValueError about a file's content as CorruptFileError naming the full path once."""
+    if isinstance(exc, CorruptFileError):
+        return exc
+    msg = str(exc)
+    return CorruptFileError(path, msg[len(path.name) + 2 :] if msg.startswith(f"{path.name}: ") else msg)
+
+
+def decode_record(path: Path, clip_id: str, fields: dict[str, bytes], digest: str | None = None) -> RawClip:
+    """Check a record read from shard `path` against its manifest digest (None: unchecked), then decode it.
+    Damage raises CorruptFileError naming the file and clip."""
+    check_record_digest(path, clip_id, fields, digest)
+    try:
+        return decode_clip(clip_id, fields, where=path.name)
+    except ValueError as exc:
+        raise _as_corrupt(path, exc) from None
+
+
+def read_shard(path: str | os.PathLike, digests: list[str] | None = None) -> Iterator[RawClip]:
+    """Yield the RawClips of one shard in record order. Corrupt data raises CorruptFileError naming the file.
+
+    digests: the manifest's `clip_digests` of this shard (record order); each record is checked against
+    its digest before it is decoded. None checks nothing (a shard without a manifest).
+    """
     path = Path(path)
     records = scan_shard(path)
+    if digests is not None and len(digests) != len(records):
+        raise CorruptFileError(path, f"holds {len(records)} records, the manifest lists {len(digests)} digests")
     with open(path, "rb") as f:
-        for clip_id, spans in records.items():
-            yield decode_clip(clip_id, read_fields(f, path, clip_id, spans), where=path.name)
+        for i, (clip_id, spans) in enumerate(records.items()):
+            expected = digests[i] if digests is not None else None
+            yield decode_record(path, clip_id, read_fields(f, path, clip_id, spans), expected)
 
 
 def read_shards(root: str | os.PathLike) -> Iterator[RawClip]:
-    """Yield every clip of a shard folder in manifest order."""
+    """Yield every clip of a shard folder in manifest order, each record checked against its digest."""
     root = Path(root)
     for entry in load_manifest(root)["shards"]:
-        yield from read_shard(root / entry["file"])
+        yield from read_shard(root / entry["file"], entry.get("clip_digests"))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -409,26 +467,42 @@ def load_manifest(root: str | os.PathLike) -> dict[str, Any]:
     try:
         manifest = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        raise CorruptFileError(path, f"not valid JSON ({exc})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise ValueError(f"{path}: not a {FORMAT_NAME} manifest")
+        raise CorruptFileError(path, f"not a {FORMAT_NAME} manifest")
     if manifest.get("schema_version") != SCHEMA_VERSION:
         got = manifest.get("schema_version")
         raise ValueError(f"{path}: schema_version {got!r}, this reader knows {SCHEMA_VERSION}")
     shards = manifest.get("shards")
     if not isinstance(shards, list):
-        raise ValueError(f"{path}: 'shards' must be a list")
+        raise CorruptFileError(path, "'shards' must be a list")
     for i, entry in enumerate(shards):
         for key, kind in _ENTRY_FIELDS:
             if not isinstance(entry, dict) or not isinstance(entry.get(key), kind):
-                raise ValueError(f"{path}: shards[{i}].{key} missing or not a {kind.__name__}")
-        for key in ("clip_ids", "clip_domains", "clip_categories"):
-            if len(entry[key]) != entry["num_clips"]:
-                raise ValueError(
-                    f"{path}: shards[{i}].{key} has {len(entry[key])} entries, "
-                    f"num_clips is {entry['num_clips']}"
+                raise CorruptFileError(path, f"shards[{i}].{key} missing or not a {kind.__name__}")
+        # Optional: manifests written before per-record digests existed have no clip_digests.
+        for key in ("clip_ids", "clip_domains", "clip_categories", "clip_digests"):
+            if key == "clip_digests" and key not in entry:
+                continue
+            if not isinstance(entry[key], list) or len(entry[key]) != entry["num_clips"]:
+                raise CorruptFileError(
+                    path, f"shards[{i}].{key} must list num_clips = {entry['num_clips']} entries"
                 )
+        if not all(isinstance(d, str) for d in entry.get("clip_digests", ())):
+            raise CorruptFileError(path, f"shards[{i}].clip_digests must hold strings")
     return manifest
+
+
+def check_shard_sizes(root: str | os.PathLike, manifest: dict[str, Any]) -> None:
+    """Every listed shard exists with the manifest's byte size (cheap: no data read). CorruptFileError if not."""
+    root = Path(root)
+    for entry in manifest["shards"]:
+        path = root / entry["file"]
+        if not path.is_file():
+            raise CorruptFileError(path, f"listed in {root / MANIFEST_NAME} but the file is missing")
+        size = path.stat().st_size
+        if size != entry["bytes"]:
+            raise CorruptFileError(path, f"size {size} bytes, the manifest says {entry['bytes']} (truncated?)")
 
 
 def list_clip_ids(root: str | os.PathLike) -> list[str]:
@@ -498,7 +572,7 @@ def verify_shards(root: str | os.PathLike) -> dict[str, Any]:
                 f"{entry['file']}: checksum mismatch (sha256 {digest}, manifest {entry['sha256']})"
             )
         ids = []
-        for clip in read_shard(path):
+        for clip in read_shard(path, entry.get("clip_digests")):
             ids.append(clip.clip_id)
             total += 1
         if ids != entry["clip_ids"]:
@@ -556,6 +630,7 @@ class _OpenShard:
         self.clip_ids: list[str] = []
         self.domains: list[str] = []
         self.categories: list[str | None] = []
+        self.digests: list[str] = []
 
     def add(self, clip_id: str, fields: dict[str, bytes], domain: str, category: str | None) -> None:
         for field in sorted(fields):
@@ -570,6 +645,7 @@ class _OpenShard:
         self.clip_ids.append(clip_id)
         self.domains.append(domain)
         self.categories.append(category)
+        self.digests.append(record_digest(fields))
 
     def finish(self) -> dict[str, Any]:
         """Close the tar, fsync, rename into place; return the manifest entry."""
@@ -583,6 +659,7 @@ class _OpenShard:
             "clip_ids": list(self.clip_ids),
             "clip_domains": list(self.domains),
             "clip_categories": list(self.categories),
+            "clip_digests": list(self.digests),
         }
 
     def abort(self) -> None:

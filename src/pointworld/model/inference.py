@@ -25,7 +25,9 @@ from pointworld.atomic import atomic_write_bytes, atomic_write_text
 from pointworld.config import ModelConfig
 from pointworld.config import config_from_dict as dataclass_from_dict
 from pointworld.data.collate import collate_clips
+from pointworld.errors import CorruptFileError, reading
 from pointworld.model.pointworld import PointWorldModel
+from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, tensor_digest
 from pointworld.types import FlowClip, PackedBatch, RobotFlows, SceneState
 
 WEIGHTS_FILE = "model.safetensors"
@@ -50,7 +52,8 @@ def save_model(model: PointWorldModel, path: str | os.PathLike) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     cfg_json = json.dumps(config_to_dict(model.cfg), indent=2)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    atomic_write_bytes(folder / WEIGHTS_FILE, save(state, metadata={"model_config": cfg_json}))
+    meta = {"model_config": cfg_json, DIGEST_KEY: tensor_digest(state)}  # the digest: see model.tensor_digest
+    atomic_write_bytes(folder / WEIGHTS_FILE, save(state, metadata=meta))
     atomic_write_text(folder / CONFIG_FILE, cfg_json + "\n")
     return folder
 
@@ -79,32 +82,49 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
 
     Accepts a folder written by save_model (or its model.safetensors), and the training checkpoints
     of pointworld.train (metadata key 'pointworld' with the model spec, tensors under 'model/').
+    A file that does not decode, fails its tensor digest or does not fit its config raises
+    CorruptFileError naming it.
     """
     from safetensors import safe_open
     from safetensors.torch import load_file
 
     weights = weights_file(path)
-    with safe_open(str(weights), framework="pt") as f:
-        meta = f.metadata() or {}
-    prefix = ""
+    with reading(weights, "safetensors checkpoint"):
+        with safe_open(str(weights), framework="pt") as f:
+            meta = f.metadata() or {}
+    prefix, digest = "", meta.get(DIGEST_KEY)
     config_path = weights.parent / CONFIG_FILE
     if "model_config" in meta:
-        cfg_data = json.loads(meta["model_config"])
+        with reading(weights, "model checkpoint (its model_config metadata)"):
+            cfg_data = json.loads(meta["model_config"])
     elif "pointworld" in meta:  # a training checkpoint
-        spec = json.loads(meta["pointworld"]).get("model") or {}
+        with reading(weights, "training checkpoint (its metadata)"):
+            payload = json.loads(meta["pointworld"])
+            spec = payload.get("model") or {}
+            digest = payload.get(DIGEST_KEY)
         if spec.get("name") != "pointworld":
             raise ValueError(f"checkpoint: {weights} holds a {spec.get('name')!r} model, not a PointWorld model")
         cfg_data, prefix = spec["config"], "model/"
     elif config_path.is_file():
-        cfg_data = json.loads(config_path.read_text())
+        with reading(config_path, "model config JSON"):
+            cfg_data = json.loads(config_path.read_text(encoding="utf-8"))
     else:
-        raise ValueError(f"checkpoint: {weights} has no config in its metadata and no {CONFIG_FILE} beside it")
-    model = PointWorldModel(config_from_dict(cfg_data))
-    state = {k[len(prefix) :]: v for k, v in load_file(str(weights), device="cpu").items() if k.startswith(prefix)}
-    missing, unexpected = model.load_state_dict(state, strict=False)
+        raise CorruptFileError(weights, f"no model config in its metadata and no {CONFIG_FILE} beside it")
+    with reading(weights, "model checkpoint (config)"):
+        model = PointWorldModel(config_from_dict(cfg_data))
+    with reading(weights, "safetensors checkpoint"):
+        tensors = load_file(str(weights), device="cpu")
+    problem = digest_problem(tensors, digest)  # a training checkpoint's digest covers all of its tensors
+    if problem:
+        raise CorruptFileError(weights, problem)
+    state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as exc:  # shape mismatches: weights of another model
+        raise CorruptFileError(weights, f"weights do not fit the config ({str(exc).splitlines()[-1].strip()})") from exc
     if missing or unexpected:
-        raise ValueError(
-            f"checkpoint: weights do not match the config (missing {missing[:5]}, unexpected {unexpected[:5]})"
+        raise CorruptFileError(
+            weights, f"weights do not match the config (missing {missing[:5]}, unexpected {unexpected[:5]})"
         )
     return model.to(device).eval()
 

@@ -5,7 +5,11 @@ Layout of `step_XXXXXXXX.safetensors`:
 - tensors `optim/<param index>/<key>`: every optimiser state tensor (AdamW: step, exp_avg, exp_avg_sq);
 - tensors `rng/torch_cpu` and `rng/cuda/<i>`: torch random states (uint8);
 - metadata key `pointworld`: a JSON object with everything else (format, step, configs, optimiser
-  param_groups, data position, numpy/python RNG states, ...).
+  param_groups, data position, numpy/python RNG states, ...), and `tensor_digest`, a CRC-32 of every
+  tensor above that loading checks (safetensors itself does not check tensor bytes).
+
+A file that does not decode, or whose tensors do not match their digest, raises
+pointworld.errors.CorruptFileError naming it; the trainer then resumes from the newest good checkpoint.
 
 Nothing is pickled, and loading never executes code. Atomic writes (temporary file, fsync, rename)
 mean a `kill -9` leaves either the previous set of checkpoints or the new one, never a torn file.
@@ -24,6 +28,8 @@ from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
 from pointworld.atomic import atomic_write_bytes
+from pointworld.errors import CorruptFileError, reading
+from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, tensor_digest
 
 FORMAT = "pointworld-train-v1"
 _NAME = re.compile(r"^step_(\d{8})\.safetensors$")
@@ -87,19 +93,22 @@ def save_checkpoint(
             tensors[f"rng/cuda/{i}"] = state
     # Copies on the CPU, contiguous and unshared: safetensors refuses tensors that share storage.
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}
+    payload[DIGEST_KEY] = tensor_digest(tensors)
     data = save_bytes(tensors, metadata={"pointworld": json.dumps(payload)})
     atomic_write_bytes(path, data)
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
-    """The JSON metadata of a checkpoint, without loading its tensors."""
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata() or {}
-    if "pointworld" not in meta:
-        raise ValueError(f"checkpoint {path}: not a pointworld checkpoint (no 'pointworld' metadata)")
-    payload = json.loads(meta["pointworld"])
-    if payload.get("format") != FORMAT:
-        raise ValueError(f"checkpoint {path}: unknown format {payload.get('format')!r}, expected {FORMAT!r}")
+    """The JSON metadata of a checkpoint, without loading its tensors. CorruptFileError if it does not decode."""
+    with reading(path, "safetensors checkpoint"):
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        if "pointworld" not in meta:
+            raise CorruptFileError(path, "not a pointworld training checkpoint (no 'pointworld' metadata)")
+        payload = json.loads(meta["pointworld"])
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CorruptFileError(path, f"unknown checkpoint format {got!r}, expected {FORMAT!r}")
     return payload
 
 
@@ -112,11 +121,16 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint: no such file {path}")
     meta = read_meta(path)
-    tensors = load_bytes(path.read_bytes())
-    model_state = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
-    optim = _unflatten_optimizer(tensors, meta["optimizer"]) if "optimizer" in meta else None
-    cuda_keys = sorted((k for k in tensors if k.startswith("rng/cuda/")), key=lambda k: int(k.rsplit("/", 1)[1]))
-    cuda = [tensors[k] for k in cuda_keys]
+    with reading(path, "training checkpoint"):
+        tensors = load_bytes(path.read_bytes())
+        problem = digest_problem(tensors, meta.get(DIGEST_KEY))
+        if problem:
+            raise CorruptFileError(path, problem)
+        model_state = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
+        optim = _unflatten_optimizer(tensors, meta["optimizer"]) if "optimizer" in meta else None
+        cuda_keys = sorted((k for k in tensors if k.startswith("rng/cuda/")),
+                           key=lambda k: int(k.rsplit("/", 1)[1]))
+        cuda = [tensors[k] for k in cuda_keys]
     meta["torch_rng"] = {"cpu": tensors.get("rng/torch_cpu"), "cuda": cuda}
     return model_state, optim, meta
 

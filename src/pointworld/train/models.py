@@ -79,17 +79,28 @@ def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> 
     """
     from safetensors import safe_open
 
+    from pointworld.errors import CorruptFileError, reading
     from pointworld.train.checkpoint import load_checkpoint
 
     file = resolve_checkpoint(path)
-    with safe_open(str(file), framework="pt") as f:
-        header = f.metadata() or {}
+    with reading(file, "safetensors checkpoint"):
+        with safe_open(str(file), framework="pt") as f:
+            header = f.metadata() or {}
     if "pointworld" not in header and "model_config" in header:
         from pointworld.model.inference import load_model
 
         model = load_model(file, device)
         return model, {"model": model_spec("pointworld", model.cfg), "step": None}
     model_state, _, meta = load_checkpoint(file)
-    model = rebuild_model(meta["model"])
-    model.load_state_dict(model_state)
+    with reading(file, "training checkpoint (its model spec)"):
+        model = rebuild_model(meta["model"])
+    try:
+        model.load_state_dict(model_state)
+    except RuntimeError as exc:  # missing, unexpected or mis-shaped tensors: not this spec's weights
+        raise CorruptFileError(file, f"weights do not fit its model spec ({_first_line(exc)})") from exc
     return model.to(device).eval(), meta
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return " ".join(lines[:2])[:300]

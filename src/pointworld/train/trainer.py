@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -37,9 +38,10 @@ from tqdm import tqdm
 from pointworld.atomic import atomic_write_text
 from pointworld.config import EvalConfig, TrainConfig
 from pointworld.data.collate import collate_clips
+from pointworld.errors import CorruptFileError
 from pointworld.train.checkpoint import (
     checkpoint_path,
-    latest_checkpoint,
+    list_checkpoints,
     load_checkpoint,
     prune_checkpoints,
     restore_torch_rng,
@@ -206,17 +208,49 @@ class Trainer:
                 "use a new --out folder or the same settings"
             )
 
+    def _load_newest_good(self, folder: Path) -> tuple[Any, Any, dict[str, Any]] | None:
+        """The newest checkpoint in `folder` that decodes, or None when there is none at all.
+
+        A damaged one (truncated, flipped bytes, not a checkpoint) is reported on stderr, skipped and kept
+        as `<name>.corrupt` (so pruning never keeps it in place of a good one, and it can still be
+        inspected). Every rank reads the same files, so every rank falls back to the same step. All
+        damaged: CorruptFileError, and nothing is renamed.
+        """
+        found = list_checkpoints(folder)
+        damaged: list[tuple[Path, CorruptFileError]] = []
+        for step, path in reversed(found):
+            try:
+                loaded = load_checkpoint(path)
+            except CorruptFileError as exc:
+                damaged.append((path, exc))
+                continue
+            barrier()  # every rank has listed the folder before rank 0 moves damaged files aside
+            if damaged and self.info.is_main:
+                for bad, exc in damaged:
+                    bad.replace(bad.with_name(bad.name + ".corrupt"))
+                    print(f"pointworld train: warning: damaged checkpoint {exc}; kept as {bad.name}.corrupt",
+                          file=sys.stderr)
+                print(f"pointworld train: resuming from the newest good checkpoint, {path.name} (step {step})",
+                      file=sys.stderr)
+            return loaded
+        if damaged:
+            raise CorruptFileError(
+                folder, f"every checkpoint is damaged ({damaged[0][1]}); remove them to start over, or use a new "
+                "--out"
+            )
+        return None
+
     def resume(self) -> bool:
-        """Load the newest checkpoint in the run folder, if any. Returns whether it resumed."""
+        """Load the newest good checkpoint in the run folder, if any. Returns whether it resumed."""
         folder = self.out / "checkpoints"
         if self.info.is_main and folder.is_dir():
             for stale in folder.glob(".step_*.tmp"):  # temporary files of a write that a kill interrupted
                 stale.unlink(missing_ok=True)
         barrier()
-        path = latest_checkpoint(folder)
-        if path is None:
+        loaded = self._load_newest_good(folder)
+        if loaded is None:
             return False
-        model_state, optim_state, meta = load_checkpoint(path)
+        model_state, optim_state, meta = loaded
         self._check_resumable(meta["train_config"])
         if meta["model"] != json.loads(json.dumps(self.spec)):
             raise ValueError(f"--out {self.out}: the checkpoint's model differs from this run's model")

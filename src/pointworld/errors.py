@@ -1,0 +1,89 @@
+"""The one error type for damaged files, and a guard that turns decode failures into it.
+
+Every reader of a file that came from outside the process (checkpoints, shards, manifests, task
+files, episodes) raises `CorruptFileError` when the bytes cannot be what the file claims to be:
+truncated, flipped, swapped for another file, or of the wrong type. It subclasses ValueError, so
+callers that treat bad input as a ValueError keep working; the CLI reports it as one line naming
+the file (exit status 1) and shows the traceback only under `pointworld --debug`.
+
+This module imports nothing of ours, so any layer may use it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import struct
+import tarfile
+import zipfile
+from collections.abc import Iterator
+
+
+class CorruptFileError(ValueError):
+    """A file exists but its content is damaged or is not the kind of file expected.
+
+    path: the file; problem: what is wrong with it, in words a user can act on.
+    """
+
+    def __init__(self, path: str | os.PathLike, problem: str) -> None:
+        self.path = os.fspath(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+def _decode_errors() -> tuple[type[BaseException], ...]:
+    """Exception types that mean "these bytes do not decode", from the libraries our readers use."""
+    kinds: list[type[BaseException]] = [
+        json.JSONDecodeError,
+        UnicodeDecodeError,
+        tarfile.TarError,
+        zipfile.BadZipFile,
+        struct.error,
+        EOFError,
+        KeyError,  # a missing member, tensor or metadata key
+        IndexError,
+        TypeError,  # JSON of the wrong shape (a list where an object was expected, ...)
+        AttributeError,  # .get on JSON that is not an object
+        ValueError,  # numpy reshape / dtype errors, int("x"), ...
+    ]
+    with contextlib.suppress(ImportError):
+        from safetensors import SafetensorError
+
+        kinds.append(SafetensorError)
+    return tuple(kinds)
+
+
+def undecodable_errors() -> tuple[type[BaseException], ...]:
+    """The decode failures that only bad bytes cause (no KeyError / TypeError, which are also bugs):
+    what the CLI reports as a damaged file even when a reader forgot to wrap them."""
+    kinds: list[type[BaseException]] = [json.JSONDecodeError, UnicodeDecodeError, tarfile.TarError,
+                                        zipfile.BadZipFile]
+    with contextlib.suppress(ImportError):
+        from safetensors import SafetensorError
+
+        kinds.append(SafetensorError)
+    return tuple(kinds)
+
+
+@contextlib.contextmanager
+def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
+    """Within the block, a decode failure becomes CorruptFileError(path, "not a valid <what> (<detail>)").
+
+    A CorruptFileError raised inside passes through unchanged (it already names its file), and so do
+    FileNotFoundError (absent is not corrupt) and errors that are not about decoding.
+    """
+    try:
+        yield
+    except (CorruptFileError, FileNotFoundError):
+        raise
+    except _decode_errors() as exc:
+        detail = str(exc).strip() or type(exc).__name__
+        if isinstance(exc, KeyError):
+            detail = f"missing {detail}"
+        raise CorruptFileError(path, f"not a valid {what} ({_one_line(detail)})") from exc
+
+
+def _one_line(text: str, limit: int = 300) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -1,0 +1,37 @@
+"""A digest of a set of named tensors, stored in a checkpoint's metadata and checked when it is loaded.
+
+safetensors checks the header and the file length, not the tensor bytes: a flipped byte inside a
+weight loads silently and changes every prediction. Checkpoints therefore carry
+`tensor_digest(tensors)` in their metadata, and loaders compare it with the loaded tensors.
+CRC-32 (~4 GB/s) finds accidental damage (bad disks, torn copies), not deliberate tampering.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import torch
+
+DIGEST_KEY = "tensor_digest"
+"""The safetensors metadata key (inference format) or meta field (training format) holding the digest."""
+
+
+def tensor_digest(tensors: dict[str, torch.Tensor]) -> str:
+    """'crc32:<8 hex>' over every tensor's name, dtype, shape and bytes, in sorted name order."""
+    crc = 0
+    for name in sorted(tensors):
+        t = tensors[name].detach().to("cpu").contiguous()
+        crc = zlib.crc32(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode(), crc)
+        if t.numel():
+            crc = zlib.crc32(t.reshape(-1).view(torch.uint8).numpy(), crc)
+    return f"crc32:{crc:08x}"
+
+
+def digest_problem(tensors: dict[str, torch.Tensor], expected: str | None) -> str | None:
+    """None when the tensors match `expected` (or no digest was stored); else what is wrong, in words."""
+    if expected is None:
+        return None
+    got = tensor_digest(tensors)
+    if got == expected:
+        return None
+    return f"tensor data checksum mismatch ({got}, stored {expected}): the weights are damaged"
