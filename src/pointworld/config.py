@@ -135,6 +135,8 @@ class TrainConfig:
     """Preprocessing override (PreprocessConfig.voxel_size) for training and evaluating this run; None = Table 1."""
     max_scene_points: int | None = None
     """Preprocessing override (PreprocessConfig.max_scene_points) for training and evaluating this run."""
+    init_from: str | None = None
+    """Warm start: checkpoint (file or run folder) whose weights a fresh run starts from (train.warm_start)."""
     loss: LossConfig = LossConfig()
     """Loss settings."""
 
@@ -229,6 +231,9 @@ class ModelConfig:
     """(width, height) images are resized to before the 2D encoder."""
     depth_tolerance: float = 0.005
     """A view contributes 2D features to a point only if depths agree within this, metres."""
+    robot_follow_features: bool = False
+    """Append to each scene point's features the motion of its nearest robot point at t = 0 over the H steps
+    (data.features.robot_follow_displacements, 3H channels): the grasp/contact signal. False = Table 2 only."""
 
 
 def _stages(depths, channels, heads, patch=256):

@@ -12,6 +12,8 @@ with v, a mid-point finite differences over time (pointworld.geometry.difference
 v_t = (p_{t+1} - p_{t-1}) / (2 dt) for interior t and v_0 = v_{T-1} = 0 (the robot is at rest at the
 window edges); a is the same rule on v.
 The last channel is a normalised time index so the model can tell the steps apart.
+
+Optional (ModelConfig.robot_follow_features): 3H more scene channels, robot_follow_displacements.
 """
 
 from __future__ import annotations
@@ -94,3 +96,36 @@ def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:
     )
     assert features.shape[-1] == ROBOT_FEATURE_DIM
     return features
+
+
+def robot_follow_displacements(batch: PackedBatch) -> torch.Tensor:
+    """(sum N, 3H) per scene point: r_{t,j} - r_{0,j} for t = 1..H (step-major, xyz inner), j = the clip's
+    robot point nearest to the scene point at t = 0.
+
+    What a point rigidly attached to its nearest robot point would do (the gripper_follow heuristic's
+    motion, before its radius gate): an input that makes grasped and carried objects a copy, not an
+    inference across the attention window. Together with the distances d_t the model can tell attached
+    points (d_0 ~ 0) from the rest. ModelConfig.robot_follow_features appends it to the scene features.
+    """
+    robot = batch.robot_positions.to(batch.scene_points.dtype)  # (T, sum R, 3)
+    s_off, r_off = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
+    out = batch.scene_points.new_empty((batch.scene_points.shape[0], 3 * (robot.shape[0] - 1)))
+    for b in range(len(s_off) - 1):
+        clip_robot = robot[:, r_off[b] : r_off[b + 1]]  # (T, R_b, 3)
+        if clip_robot.shape[1] == 0:
+            raise ValueError(f"robot_offsets: clip {b} has no robot points")
+        nearest = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
+        moves = clip_robot[1:, nearest] - clip_robot[0, nearest][None]  # (H, N_b, 3)
+        out[s_off[b] : s_off[b + 1]] = moves.permute(1, 0, 2).reshape(moves.shape[1], -1)
+    return out
+
+
+def _nearest_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
+    """(M,) index into ref (R, 3) of each query point's (M, 3) nearest ref point; blocked to bound memory."""
+    if query.device.type == "cpu":
+        from scipy.spatial import cKDTree
+
+        _, index = cKDTree(ref.detach().double().numpy()).query(query.detach().double().numpy(), k=1)
+        return torch.from_numpy(index).long()
+    parts = [torch.cdist(query[i : i + block], ref).argmin(dim=1) for i in range(0, query.shape[0], block)]
+    return torch.cat(parts) if parts else query.new_zeros(0, dtype=torch.long)

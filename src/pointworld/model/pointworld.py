@@ -18,15 +18,29 @@ import torch
 from torch import nn
 
 from pointworld.config import ModelConfig
-from pointworld.data.features import ROBOT_FEATURE_DIM, SCENE_FEATURE_DIM, robot_features, scene_features
+from pointworld.data.features import (
+    ROBOT_FEATURE_DIM,
+    SCENE_FEATURE_DIM,
+    robot_features,
+    robot_follow_displacements,
+    scene_features,
+)
 from pointworld.model.encoders import ENCODER_DIMS
 from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
 from pointworld.types import PackedBatch
 
 
-def _features(batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
-    """Table 2 features: (sum N, 9 + 2T) scene, (T, sum R, 17) robot."""
-    return scene_features(batch), robot_features(batch)
+def _features(batch: PackedBatch, follow: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Table 2 features: (sum N, 9 + 2T [+ 3H with `follow`]) scene, (T, sum R, 17) robot."""
+    scene = scene_features(batch)
+    if follow:
+        scene = torch.cat([scene, robot_follow_displacements(batch)], dim=1)
+    return scene, robot_features(batch)
+
+
+def scene_input_dim(cfg: ModelConfig) -> int:
+    """Width of the model's raw scene features: Table 2's 9 + 2T, plus 3H robot-follow channels if enabled."""
+    return SCENE_FEATURE_DIM(cfg.horizon + 1) + (3 * cfg.horizon if cfg.robot_follow_features else 0)
 
 
 def validate_batch(batch: PackedBatch, horizon: int) -> None:
@@ -79,8 +93,8 @@ class PointWorldModel(nn.Module):
         if cfg.horizon < 1:
             raise ValueError(f"horizon: expected >= 1, got {cfg.horizon}")
         self.cfg = cfg
-        T, c0 = cfg.horizon + 1, cfg.enc_channels[0]
-        ds = SCENE_FEATURE_DIM(T)
+        c0 = cfg.enc_channels[0]
+        ds = scene_input_dim(cfg)
         self.register_buffer("scene_mean", torch.zeros(ds))
         self.register_buffer("scene_std", torch.ones(ds))
         self.register_buffer("robot_mean", torch.zeros(ROBOT_FEATURE_DIM))
@@ -123,7 +137,7 @@ class PointWorldModel(nn.Module):
                     f"scene_features: encoder {cfg.encoder!r} needs (sum N, {self.image_dim}) 2D features, got "
                     f"{got}; fill them with pointworld.model.encoders.fill_scene_features"
                 )
-        scene_feat, robot_feat = _features(batch)
+        scene_feat, robot_feat = _features(batch, cfg.robot_follow_features)
         T, r = batch.robot_positions.shape[:2]
         n = batch.scene_points.shape[0]
         scene_tok = self.embed_scene(scene_feat, image_feat)
@@ -170,14 +184,13 @@ class PointWorldModel(nn.Module):
         processes' batches together (as one process fitting on the union would). Returns counts of the
         points used (over all processes).
         """
-        T = self.cfg.horizon + 1
-        ds = SCENE_FEATURE_DIM(T)
+        ds = scene_input_dim(self.cfg)
         scene = torch.zeros(3, ds, dtype=torch.float64)  # rows: count, sum, sum of squares
         robot = torch.zeros(3, ROBOT_FEATURE_DIM, dtype=torch.float64)
         disp = torch.zeros(2, dtype=torch.float64)  # sum of squared displacement components, their count
         for batch in batches:
             validate_batch(batch, self.cfg.horizon)
-            scene_feat, robot_feat = _features(batch)
+            scene_feat, robot_feat = _features(batch, self.cfg.robot_follow_features)
             for acc, f in ((scene, scene_feat), (robot, robot_feat.reshape(-1, robot_feat.shape[-1]))):
                 f = f.double()
                 acc += torch.stack([f.new_full(f.shape[1:], f.shape[0]), f.sum(0), (f * f).sum(0)]).cpu()

@@ -69,6 +69,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--displacement-scale", type=float, default=None,
                    help="fixed output scale of the displacement head in metres (default: fitted RMS of the "
                         "ground-truth displacements)")
+    p.add_argument("--robot-follow-features", action="store_true",
+                   help="PointWorld: add each scene point's nearest-robot-point motion to its inputs (grasp signal)")
+    p.add_argument("--init-from", default=None,
+                   help="warm start a fresh run from this checkpoint (file or run folder); see train.warm_start")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
     p.add_argument("--no-amp", action="store_true", help="disable bf16 autocast on GPU")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
@@ -107,7 +111,7 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         keep_checkpoints=args.keep_checkpoints, eval_every=args.eval_every, eval_max_clips=args.eval_max_clips,
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
         displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
-        max_scene_points=args.max_scene_points,
+        max_scene_points=args.max_scene_points, init_from=args.init_from,
     )
 
 
@@ -158,6 +162,15 @@ def run_train(args: argparse.Namespace) -> int:
             raise ValueError("--gbnd-hidden/--gbnd-rounds: must be at least 1")
         model_cfg = GBNDConfig(hidden=args.gbnd_hidden, rounds=args.gbnd_rounds,
                                horizon=horizon if cfg.rollout == "chunked" else 1)
+    if args.robot_follow_features:
+        if cfg.model != "pointworld":
+            raise ValueError("--robot-follow-features: only the pointworld model takes it")
+        from pointworld.train.models import default_model_config
+
+        base = default_model_config("pointworld", cfg.preset, horizon if cfg.rollout == "chunked" else 1)
+        model_cfg = dataclasses.replace(base, robot_follow_features=True)
+    if args.init_from and not Path(args.init_from).exists():
+        raise FileNotFoundError(f"--init-from: no such checkpoint file or run folder {args.init_from}")
     trainer = Trainer(cfg, args.out, sources, eval_clips=eval_clips, model_cfg=model_cfg, horizon=horizon,
                       progress=not args.no_progress, dist_info=info)
     summary = trainer.run()

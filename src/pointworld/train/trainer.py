@@ -355,6 +355,10 @@ class Trainer:
         cfg, main = self.cfg, self.info.is_main
         if not self.resume():
             self._fit_normalization()
+            if cfg.init_from:  # after the fit: the checkpoint's statistics win, new channels keep the fitted ones
+                from pointworld.train.warm_start import warm_start
+
+                warm_start(self.model, cfg.init_from)
             if cfg.displacement_scale is not None:  # replaces the fitted RMS
                 self.model.displacement_scale.fill_(cfg.displacement_scale)
         if main:

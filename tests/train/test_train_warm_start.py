@@ -1,0 +1,60 @@
+"""Warm start from a checkpoint whose scene inputs are narrower; the robot-follow input feature."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from pointworld.data.collate import collate_clips
+from pointworld.data.features import robot_follow_displacements
+from pointworld.model.baselines import GripperFollow
+from pointworld.model.pointworld import PointWorldModel
+from pointworld.train.checkpoint import save_checkpoint
+from pointworld.train.models import model_spec
+from pointworld.train.warm_start import warm_start
+from tests.conftest import random_flow_clip
+from tests.model.test_model_pointworld import fast_config
+
+
+def test_robot_follow_displacements_are_the_nearest_robot_points_motion(rng):
+    clips = [random_flow_clip(rng, num_points=30, num_robot=12, horizon=3) for _ in range(2)]
+    for c in clips:  # every robot point moves on its own path, so a wrong nearest index shows
+        c.robot.positions[1:] += rng.normal(scale=0.05, size=c.robot.positions[1:].shape).astype(np.float32)
+    batch = collate_clips(clips)
+    feat = robot_follow_displacements(batch).view(-1, 3, 3)  # (sum N, H, 3)
+    # GripperFollow with a radius covering everything moves each point exactly with its nearest robot point.
+    follow, _ = GripperFollow(radius=10.0)(batch)
+    torch.testing.assert_close(feat.permute(1, 0, 2), follow - batch.scene_points[None])
+    for b, c in enumerate(clips):  # and directly, for one point per clip
+        s0 = int(batch.scene_offsets[b])
+        j = np.linalg.norm(c.robot.positions[0] - c.scene.points[5], axis=1).argmin()
+        np.testing.assert_allclose(feat[s0 + 5].numpy(), c.robot.positions[1:, j] - c.robot.positions[0, j],
+                                   atol=1e-6)
+
+
+def test_warm_start_widens_the_scene_inputs_and_keeps_the_function(rng, tmp_path):
+    cfg = fast_config(horizon=3)
+    torch.manual_seed(0)
+    old = PointWorldModel(cfg).eval()
+    with torch.no_grad():  # non-trivial statistics, so a lost copy would change the output
+        old.scene_mean.normal_()
+        old.scene_std.uniform_(0.5, 2.0)
+        old.displacement_scale.fill_(0.02)
+    path = tmp_path / "old.safetensors"
+    save_checkpoint(path, old.state_dict(), None, {"step": 7, "model": model_spec("pointworld", cfg)})
+    torch.manual_seed(1)
+    new = PointWorldModel(dataclasses.replace(cfg, robot_follow_features=True)).eval()
+    assert new.scene_embed.weight.shape[1] == old.scene_embed.weight.shape[1] + 9
+    report = warm_start(new, path)
+    assert sorted(report["widened"]) == ["scene_embed.weight", "scene_mean", "scene_std"]
+    batch = collate_clips([random_flow_clip(rng, num_points=60, horizon=3)])
+    with torch.no_grad():
+        a, b = old(batch), new(batch)
+    torch.testing.assert_close(a[0], b[0])
+    torch.testing.assert_close(a[1], b[1])
+    # a model that differs elsewhere is refused, naming the parameter
+    with pytest.raises(ValueError, match="init_from"):
+        warm_start(PointWorldModel(fast_config(horizon=3, enc_channels=(16, 48))), path)
