@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pointworld.model.sparse_conv import SubMConv3d, build_neighbours
+from pointworld.model.sparse_conv import SubMConv3d, _SubMConvFunction, build_neighbours
 
 
 def dense_weight(conv: SubMConv3d) -> torch.Tensor:
@@ -75,3 +75,55 @@ def test_clip_indices_beyond_the_hash_range_are_refused_not_merged():
     # ... clip 1024 would wrap onto clip 0's keys: a clear error instead of a silent cross-clip conv
     with pytest.raises(ValueError, match="batch: clip indices"):
         build_neighbours(grid, torch.tensor([0, 1024]))
+
+
+def _conv_inputs(shared: bool, dtype=torch.float64):
+    torch.manual_seed(3)
+    grid = torch.nonzero(torch.rand(4, 4, 4) < 0.5)
+    if shared:  # a second point in the first few voxels: the voxel-mean path
+        grid = torch.cat([grid, grid[:5]])
+    batch = torch.zeros(len(grid), dtype=torch.int64)
+    x = torch.randn(grid.shape[0], 3, dtype=dtype, requires_grad=True)
+    return x, build_neighbours(grid, batch)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_hand_written_backward_passes_gradcheck_in_float64(shared):
+    x, nbr = _conv_inputs(shared)
+    assert nbr.one_point_per_voxel != shared
+    conv = SubMConv3d(3, 2).double()
+    torch.autograd.gradcheck(lambda x, w, b: _SubMConvFunction.apply(x, w, b, nbr, torch.float64),
+                             (x, conv.weight, conv.bias), eps=1e-6, atol=1e-7)  # fmt: skip
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_fused_conv_equals_the_per_offset_reference(shared):
+    # The reference: voxel means, one gather/GEMM/index_add per offset (the pairs property), plain autograd.
+    x, nbr = _conv_inputs(shared, torch.float32)
+    conv = SubMConv3d(3, 4)
+    vox = torch.zeros(nbr.num_voxels, 3).index_add(0, nbr.point_voxel, x) / nbr.voxel_count
+    ref = torch.zeros(nbr.num_voxels, 4)
+    for k, dst, src in nbr.pairs:
+        ref = ref.index_add(0, dst, vox[src] @ conv.weight[k])
+    ref = ref[nbr.point_voxel] + x @ conv.weight[13] + conv.bias
+    gy = torch.randn_like(ref)
+    g_ref = torch.autograd.grad(ref, (x, conv.weight, conv.bias), gy)
+    out = conv(x, nbr)
+    g_out = torch.autograd.grad(out, (x, conv.weight, conv.bias), gy)
+    torch.testing.assert_close(out, ref)
+    for a, b in zip(g_out, g_ref):
+        torch.testing.assert_close(a, b)
+
+
+def test_bf16_autocast_conv_is_close_to_float32_and_keeps_float32_output():
+    torch.manual_seed(4)
+    grid = torch.nonzero(torch.rand(8, 8, 8) < 0.4)
+    x = torch.randn(grid.shape[0], 16)
+    nbr = build_neighbours(grid, torch.zeros(len(grid), dtype=torch.int64))
+    conv = SubMConv3d(16, 16)
+    ref = conv(x, nbr)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = conv(x, nbr)
+    assert out.dtype == torch.float32
+    rel = (out - ref).norm() / ref.norm()
+    assert 1e-5 < rel < 2e-2  # bf16 GEMMs really ran (not bit-equal), and stay close

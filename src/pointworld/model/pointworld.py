@@ -142,11 +142,12 @@ class PointWorldModel(nn.Module):
         n = batch.scene_points.shape[0]
         scene_tok = self.embed_scene(scene_feat, image_feat)
         robot_tok = self.robot_norm(self.robot_embed((robot_feat - self.robot_mean) / self.robot_std))
-        tokens = torch.cat([scene_tok, robot_tok.reshape(T * r, -1)])  # (N + T R, C0)
+        # the backbone's residual stream in the input's dtype (float32 also under bf16 autocast)
+        tokens = torch.cat([scene_tok, robot_tok.reshape(T * r, -1)]).to(batch.scene_points.dtype)  # (N + T R, C0)
 
         level = self.input_level(batch)
         feat = self.backbone(tokens, level)[:n]  # scene points only
-        out = self.head(feat).view(n, H, 4)
+        out = self.head(feat).to(batch.scene_points.dtype).view(n, H, 4)  # float32 outputs (and loss) under autocast
         displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
         log_variance = out[..., 3].T.contiguous()  # (H, N)
         return batch.scene_points[None] + displacement, log_variance

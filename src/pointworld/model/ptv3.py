@@ -163,7 +163,8 @@ class GridPooling(nn.Module):
         out = x.new_zeros(coarse.num_points, x.shape[1])
         index = coarse.parent[:, None].expand_as(x)
         out = out.scatter_reduce(0, index, x, self.reduce, include_self=False)
-        return F.gelu(self.norm(out)), coarse
+        # back to the residual stream's dtype: under bf16 autocast the stream stays float32
+        return F.gelu(self.norm(out)).to(feat.dtype), coarse
 
 
 class GridUnpooling(nn.Module):
@@ -178,7 +179,7 @@ class GridUnpooling(nn.Module):
 
     def forward(self, coarse_feat: torch.Tensor, skip_feat: torch.Tensor, coarse: PointLevel) -> torch.Tensor:
         up = F.gelu(self.norm(self.proj(coarse_feat))).index_select(0, coarse.parent)
-        return F.gelu(self.norm_skip(self.proj_skip(skip_feat))) + up
+        return (F.gelu(self.norm_skip(self.proj_skip(skip_feat))) + up).to(skip_feat.dtype)
 
 
 def _check_stages(cfg: ModelConfig) -> None:

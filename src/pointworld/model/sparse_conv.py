@@ -1,17 +1,29 @@
 """Submanifold sparse 3x3x3 convolution in pure PyTorch (no spconv, no custom kernels).
 
 Points live in voxels of an integer grid; several points may share a voxel (e.g. a robot point and a
-scene point, or one robot point at several time steps). Neighbours are found on a voxel hash: the
-voxel keys are sorted once and each of the 26 neighbour offsets is looked up with `searchsorted`;
-each offset's occupied (voxel, neighbour) pairs are gathered, multiplied by that offset's weight and
-summed back with `index_add_`.
-Output exists only at occupied sites (submanifold). For point i in voxel v:
+scene point, or one robot point at several time steps). Output exists only at occupied sites
+(submanifold). For point i in voxel v:
 
     out_i = W_centre x_i + sum_{k != centre} W_k mean{x_j : j in voxel v + k} + b
 
 so with one point per voxel this is exactly a dense `conv3d` (cross-correlation, padding 1) read at the
 occupied voxels, and with shared voxels each point keeps its own centre term. The result depends on the
 set of points, not on their order, and clips never see each other (the clip index is part of the key).
+
+How it runs (a gather-GEMM-scatter, as spconv does, with a hand-written backward):
+- the kernel map (`build_neighbours`) is computed once per level and shared by every conv of that level
+  and by their backward passes: a voxel hash (sorted keys, `searchsorted` per offset) gives each
+  non-centre offset's occupied (dst, src) pairs, stored as ONE concatenated pair list grouped by offset;
+- forward: one gather of the source rows of all pairs, one GEMM per offset on its contiguous slice, one
+  `index_add_` into the outputs; the centre term is a plain GEMM over the points;
+- backward (`_SubMConvFunction`): grad_weight[k] = gathered_k^T @ grad_out[dst_k] (per-offset GEMMs over
+  the same slices), grad_input by the transposed pairs (grad_out[dst] @ W_k^T added at src). Autograd
+  would instead record 26 index_add/index_select/weight-select nodes per conv and, for each weight
+  slice, fill a zero tensor of the whole (27, C_in, C_out) weight: most of a backward's time.
+- with one point per voxel (the common case) the pairs are stored as point indices, so no voxel
+  gather/scatter copies are made at all;
+- under CPU/CUDA bf16 autocast the GEMMs run in bf16 (AMX on CPUs that have it) and the sums over
+  offsets accumulate in float32.
 
 The optional spconv backend is not provided: spconv's CPU backward fails with this torch (DESIGN.md),
 and it is not installed; the pure-PyTorch path is the only one.
@@ -25,6 +37,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 # The 27 offsets in (dx, dy, dz) order matching conv3d's kernel index (dx + 1, dy + 1, dz + 1).
 OFFSETS = torch.tensor(list(itertools.product((-1, 0, 1), repeat=3)), dtype=torch.int64)  # (27, 3)
@@ -41,17 +54,20 @@ def voxel_keys(grid: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class VoxelNeighbours:
-    """Neighbourhood structure of one level of a packed cloud.
+    """Kernel map of one level of a packed cloud (built once, used by every conv of the level).
 
     point_voxel: (N,) index of each point's voxel in [0, M); voxel_count: (M, 1) points per voxel;
-    pairs: for each non-centre offset k, (k, dst, src): voxel src = voxel dst + OFFSETS[k] (only the
-    occupied ones: surfaces fill about a third of the 26 neighbours, so gathering pairs, not all 26
-    slots, moves ~3x less memory).
+    src / dst: (P,) the pairs of all 26 non-centre offsets, grouped by offset: row src[p] feeds row dst[p]
+    through weight bounds-offset k. Rows are points when every voxel holds one point, else voxels.
+    bounds: 28 ints, offset k's pairs are [bounds[k], bounds[k + 1]) (the centre's range is empty).
+    Only occupied neighbours are listed: surfaces fill about a third of the 26 slots.
     """
 
     point_voxel: torch.Tensor
     voxel_count: torch.Tensor
-    pairs: tuple[tuple[int, torch.Tensor, torch.Tensor], ...]
+    src: torch.Tensor
+    dst: torch.Tensor
+    bounds: tuple[int, ...]
 
     @property
     def num_voxels(self) -> int:
@@ -61,9 +77,19 @@ class VoxelNeighbours:
     def one_point_per_voxel(self) -> bool:
         return self.num_voxels == int(self.point_voxel.shape[0])
 
+    @property
+    def pairs(self) -> tuple[tuple[int, torch.Tensor, torch.Tensor], ...]:
+        """(k, dst, src) VOXEL indices per non-centre offset with pairs: voxel src = voxel dst + OFFSETS[k]."""
+        if self.one_point_per_voxel:
+            dst, src = self.point_voxel[self.dst], self.point_voxel[self.src]
+        else:
+            dst, src = self.dst, self.src
+        b = self.bounds
+        return tuple((k, dst[b[k] : b[k + 1]], src[b[k] : b[k + 1]]) for k in range(27) if b[k + 1] > b[k])
+
 
 def build_neighbours(grid: torch.Tensor, batch: torch.Tensor) -> VoxelNeighbours:
-    """Voxel hash of a packed cloud. grid: (N, 3) int64 coords in [0, 2^18 - 2); batch: (N,) clip index."""
+    """Kernel map of a packed cloud. grid: (N, 3) int64 coords in [0, 2^18 - 2); batch: (N,) clip index."""
     if grid.numel() and (int(grid.min()) < 0 or int(grid.max()) >= (1 << _AXIS_BITS) - 2):
         raise ValueError(f"grid: voxel coordinates must lie in [0, {(1 << _AXIS_BITS) - 2})")
     if batch.numel() and (int(batch.min()) < 0 or int(batch.max()) >= MAX_CLIPS):
@@ -71,23 +97,124 @@ def build_neighbours(grid: torch.Tensor, batch: torch.Tensor) -> VoxelNeighbours
     keys = voxel_keys(grid.long(), batch)
     unique_keys, point_voxel = torch.unique(keys, sorted=True, return_inverse=True)
     m = unique_keys.numel()
-    count = torch.zeros(m, dtype=torch.float32, device=grid.device).index_add_(
-        0, point_voxel, torch.ones_like(point_voxel, dtype=torch.float32)
-    )
+    count = torch.bincount(point_voxel, minlength=m).to(torch.float32)
     # A neighbour's key is the voxel's key plus a per-offset constant (the coordinate fields never
     # carry: coordinates stay inside [0, 2^18 - 2)), and offset -k's pairs are offset k's pairs swapped,
     # so only the 13 offsets before the centre are searched.
-    pairs: dict[int, tuple[int, torch.Tensor, torch.Tensor]] = {}
+    found: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
     for k in range(CENTRE):
         dx, dy, dz = OFFSETS[k].tolist()
         query = unique_keys + ((dx << (2 * _AXIS_BITS)) + (dy << _AXIS_BITS) + dz)
         pos = torch.searchsorted(unique_keys, query).clamp_max(m - 1)
         dst = torch.nonzero(unique_keys[pos] == query).flatten()
         src = pos[dst]
-        pairs[k] = (k, dst, src)
-        pairs[26 - k] = (26 - k, src, dst)  # OFFSETS[26 - k] == -OFFSETS[k]
-    ordered = tuple(pairs[k] for k in sorted(pairs))
-    return VoxelNeighbours(point_voxel=point_voxel, voxel_count=count[:, None], pairs=ordered)
+        found[k] = (dst, src)
+        found[26 - k] = (src, dst)  # OFFSETS[26 - k] == -OFFSETS[k]
+    empty = point_voxel.new_zeros(0)
+    per_offset = [found.get(k, (empty, empty)) for k in range(27)]
+    sizes = [int(d.numel()) for d, _ in per_offset]
+    bounds = tuple(itertools.accumulate(sizes, initial=0))
+    dst = torch.cat([d for d, _ in per_offset])
+    src = torch.cat([s for _, s in per_offset])
+    if m == point_voxel.numel():  # one point per voxel: address the points directly
+        voxel_point = torch.empty_like(point_voxel)
+        voxel_point[point_voxel] = torch.arange(m, device=point_voxel.device)
+        dst, src = voxel_point[dst], voxel_point[src]
+    return VoxelNeighbours(point_voxel=point_voxel, voxel_count=count[:, None], src=src, dst=dst, bounds=bounds)
+
+
+def _compute_dtype(x: torch.Tensor) -> torch.dtype:
+    """The GEMM dtype: autocast's (bf16) when autocast is on for x's device, else x's own."""
+    dev = x.device.type
+    if dev in ("cpu", "cuda") and torch.is_autocast_enabled(dev):
+        return torch.get_autocast_dtype(dev)
+    return x.dtype
+
+
+class _SubMConvFunction(torch.autograd.Function):
+    """out = centre GEMM + pair gather-GEMM-scatter + bias, with the backward written out (see module doc)."""
+
+    @staticmethod
+    def forward(ctx, feat, weight, bias, nbr: VoxelNeighbours, compute_dtype):  # noqa: ANN001
+        # feat (N, C_in), weight (27, C_in, C_out), bias (C_out,) or None -> (N, C_out) float32/feat dtype
+        acc_dtype = torch.promote_types(feat.dtype, torch.float32)
+        x = feat.to(compute_dtype)
+        w = weight.to(compute_dtype)
+        rows = x if nbr.one_point_per_voxel else _voxel_mean(x, nbr)  # (R, C_in) rows the pairs index
+        out = torch.mm(x, w[CENTRE]).to(acc_dtype)  # (N, C_out)
+        if nbr.src.numel():
+            y = _per_offset_mm(rows.index_select(0, nbr.src), w, nbr.bounds)  # (P, C_out)
+            if nbr.one_point_per_voxel:
+                out.index_add_(0, nbr.dst, y.to(acc_dtype))
+            else:
+                acc = out.new_zeros(nbr.num_voxels, out.shape[1]).index_add_(0, nbr.dst, y.to(acc_dtype))
+                out += acc.index_select(0, nbr.point_voxel)
+        if bias is not None:
+            out += bias.to(acc_dtype)
+        ctx.save_for_backward(x, w, rows)
+        ctx.nbr = nbr
+        ctx.has_bias = bias is not None
+        ctx.dtypes = (feat.dtype, weight.dtype)
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out):  # noqa: ANN001
+        x, w, rows = ctx.saved_tensors
+        nbr: VoxelNeighbours = ctx.nbr
+        feat_dtype, weight_dtype = ctx.dtypes
+        g = grad_out.to(x.dtype)  # (N, C_out)
+        # empty, not zeros: every slice is written below (a fresh zero fill of a 27 x 512 x 512 gradient is
+        # a measurable part of a backward)
+        grad_w = torch.empty(w.shape, dtype=torch.promote_types(weight_dtype, torch.float32), device=w.device)
+        grad_w[CENTRE] = torch.mm(x.t(), g)
+        grad_x = torch.mm(g, w[CENTRE].t()).to(torch.promote_types(feat_dtype, torch.float32))  # (N, C_in)
+        if not nbr.src.numel():
+            grad_w[torch.arange(27, device=w.device) != CENTRE] = 0
+        else:
+            g_rows = g if nbr.one_point_per_voxel else _voxel_sum(g, nbr)  # (R, C_out) grad at each dst row
+            g_pairs = g_rows.index_select(0, nbr.dst)  # (P, C_out)
+            x_pairs = rows.index_select(0, nbr.src)  # (P, C_in) regathered: cheaper than keeping it
+            grad_pairs = torch.empty(x_pairs.shape, dtype=x.dtype, device=x.device)
+            b = nbr.bounds
+            for k in range(27):
+                s, e = b[k], b[k + 1]
+                if e > s:
+                    grad_w[k] = torch.mm(x_pairs[s:e].t(), g_pairs[s:e])
+                    torch.mm(g_pairs[s:e], w[k].t(), out=grad_pairs[s:e])
+                elif k != CENTRE:
+                    grad_w[k].zero_()
+            grad_rows = torch.zeros(rows.shape, dtype=grad_x.dtype, device=x.device)
+            grad_rows.index_add_(0, nbr.src, grad_pairs.to(grad_x.dtype))
+            if nbr.one_point_per_voxel:
+                grad_x += grad_rows
+            else:  # d mean / d x_j = 1 / count of j's voxel
+                grad_x += (grad_rows / nbr.voxel_count.to(grad_rows.dtype)).index_select(0, nbr.point_voxel)
+        grad_b = grad_out.sum(0) if ctx.has_bias else None
+        return grad_x.to(feat_dtype), grad_w.to(weight_dtype), grad_b, None, None
+
+
+def _voxel_mean(x: torch.Tensor, nbr: VoxelNeighbours) -> torch.Tensor:
+    """(N, C) point rows -> (M, C) mean of each voxel's points."""
+    acc = torch.promote_types(x.dtype, torch.float32)  # bf16 rows are summed in float32
+    total = x.new_zeros(nbr.num_voxels, x.shape[1], dtype=acc).index_add_(0, nbr.point_voxel, x.to(acc))
+    return (total / nbr.voxel_count.to(acc)).to(x.dtype)
+
+
+def _voxel_sum(g: torch.Tensor, nbr: VoxelNeighbours) -> torch.Tensor:
+    """(N, C) per-point output gradients -> (M, C) per-voxel sums (each voxel's conv output feeds all its points)."""
+    acc = torch.promote_types(g.dtype, torch.float32)
+    return g.new_zeros(nbr.num_voxels, g.shape[1], dtype=acc).index_add_(0, nbr.point_voxel, g.to(acc)).to(g.dtype)
+
+
+def _per_offset_mm(x_pairs: torch.Tensor, w: torch.Tensor, bounds: tuple[int, ...]) -> torch.Tensor:
+    """(P, C_in) gathered rows grouped by offset, (27, C_in, C_out) -> (P, C_out), slice k times w[k]."""
+    y = x_pairs.new_empty(x_pairs.shape[0], w.shape[2])
+    for k in range(27):
+        s, e = bounds[k], bounds[k + 1]
+        if e > s:
+            torch.mm(x_pairs[s:e], w[k], out=y[s:e])
+    return y
 
 
 class SubMConv3d(nn.Module):
@@ -105,18 +232,5 @@ class SubMConv3d(nn.Module):
             nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, feat: torch.Tensor, nbr: VoxelNeighbours) -> torch.Tensor:
-        """feat: (N, C_in) -> (N, C_out)."""
-        n, c = feat.shape
-        m = nbr.num_voxels
-        if nbr.one_point_per_voxel:
-            vox = feat.new_zeros(m, c).index_copy_(0, nbr.point_voxel, feat)
-        else:
-            vox = feat.new_zeros(m, c).index_add_(0, nbr.point_voxel, feat) / nbr.voxel_count.to(feat.dtype)
-        out = feat.new_zeros(m, self.out_channels)
-        for k, dst, src in nbr.pairs:
-            # .to(): under autocast the product is bf16 while the accumulator keeps feat's dtype
-            out.index_add_(0, dst, (vox.index_select(0, src) @ self.weight[k]).to(out.dtype))
-        out = out.index_select(0, nbr.point_voxel) + feat @ self.weight[CENTRE]
-        if self.bias is not None:
-            out = out + self.bias
-        return out
+        """feat: (N, C_in) -> (N, C_out), float32 (or float64 for float64 input) also under autocast."""
+        return _SubMConvFunction.apply(feat, self.weight, self.bias, nbr, _compute_dtype(feat))
