@@ -1,0 +1,133 @@
+"""Damaged checkpoints: `eval` and `demo` stop with one line naming the file; `train` resumes from the newest
+good checkpoint, saying so, and still ends with the uninterrupted run's exact state."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from pointworld.cli import main
+from pointworld.data.shards import ShardWriter
+from pointworld.model.tensor_digest import DIGEST_KEY
+from pointworld.train.checkpoint import list_checkpoints, load_checkpoint, read_meta
+from tests.conftest import random_raw_clip
+from tests.faults import damage
+
+
+def _train_argv(data, out, steps=4):
+    return ["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1", "--data", str(data),
+            "--out", str(out), "--steps", str(steps), "--batch-size", "1", "--checkpoint-every", "1",
+            "--keep-checkpoints", "10", "--log-every", "1", "--no-progress", "--json"]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """A shard folder, a finished 4-step GBND run (training format) and a tiny PointWorld folder (inference
+    format), all intact."""
+    from pointworld.config import model_preset
+    from pointworld.model.inference import save_model
+    from pointworld.model.pointworld import PointWorldModel
+
+    root = tmp_path_factory.mktemp("ckpt")
+    rng = np.random.default_rng(3)
+    with ShardWriter(root / "data", max_clips_per_shard=2) as writer:
+        for i in range(3):
+            writer.write(random_raw_clip(rng, f"clip{i}", frames=4, points=40, size=(8, 6)))
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # module fixtures run outside the suite's one-thread fixture
+    try:
+        assert main(_train_argv(root / "data", root / "run")) == 0
+    finally:
+        torch.set_num_threads(n)
+    torch.manual_seed(0)
+    save_model(PointWorldModel(dataclasses.replace(model_preset("tiny"), horizon=3)).eval(), root / "pw")
+    return root
+
+
+def _flip_tensor_byte(path):
+    damage.flip_byte(path, -5)  # the last tensor's data: safetensors itself does not notice
+
+
+def _flip_header_byte(path):
+    damage.flip_byte(path, 12)  # inside the JSON header
+
+
+CHECKPOINT_DAMAGE = {
+    "truncated": (lambda p: damage.truncate(p, 0.5), "not a valid"),
+    "flipped tensor byte": (_flip_tensor_byte, "tensor data checksum mismatch"),
+    "flipped header byte": (_flip_header_byte, "not a valid"),
+    "random bytes": (lambda p: damage.random_bytes(p, seed=5), "not a valid"),
+    "text file": (lambda p: damage.wrong_type(p, "text"), "not a valid"),
+    "empty file": (lambda p: damage.wrong_type(p, "empty"), "not a valid"),
+}
+
+
+@pytest.mark.parametrize("fmt", ["training", "inference"])
+@pytest.mark.parametrize("case", list(CHECKPOINT_DAMAGE))
+def test_damaged_checkpoint_fails_eval_and_demo_in_one_line(world, tmp_path, capsys, fmt, case):
+    folder = tmp_path / "ckpt"
+    shutil.copytree(world / ("run" if fmt == "training" else "pw"), folder)
+    weights = folder / "model.safetensors"
+    hurt, words = CHECKPOINT_DAMAGE[case]
+    hurt(weights)
+    before = damage.snapshot(folder)
+    assert main(["eval", "--checkpoint", str(folder), "--data", str(world / "data"), "--json"]) == 1
+    out, err = capsys.readouterr()
+    assert out == ""
+    damage.assert_one_line_error(err, "eval", weights, words)
+    if fmt == "inference":  # the demo reads PointWorld checkpoints (a GBND run is refused before reading)
+        assert main(["demo", "--checkpoint", str(folder), "--out", str(tmp_path / "demo")]) == 1
+        damage.assert_one_line_error(capsys.readouterr().err, "demo", weights, words)
+    assert damage.snapshot(folder) == before
+
+
+def test_swapped_files_are_named(world, tmp_path, capsys):
+    """A shard where the weights should be, and a GBND run given to the PointWorld-only demo."""
+    folder = tmp_path / "pw"
+    shutil.copytree(world / "pw", folder)
+    shutil.copy(world / "data" / "shard-000000.tar", folder / "model.safetensors")
+    assert main(["eval", "--checkpoint", str(folder), "--data", str(world / "data")]) == 1
+    damage.assert_one_line_error(capsys.readouterr().err, "eval", folder / "model.safetensors", "not a valid")
+    run = tmp_path / "run"
+    shutil.copytree(world / "run", run)
+    assert main(["demo", "--checkpoint", str(run), "--out", str(tmp_path / "demo")]) == 2  # valid, wrong kind
+    err = capsys.readouterr().err
+    assert "holds a 'gbnd' model, not a PointWorld model" in err and "Traceback" not in err
+
+
+def test_resume_skips_damaged_newest_checkpoints_and_ends_exactly_as_uninterrupted(world, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(world / "run", run)
+    (run / "model.safetensors").unlink()  # as if the run had been killed after its step-4 checkpoint
+    ckpts = dict(list_checkpoints(run / "checkpoints"))
+    damage.truncate(ckpts[4], 0.7)
+    _flip_tensor_byte(ckpts[3])
+    assert main(_train_argv(world / "data", run)) == 0
+    err = capsys.readouterr().err
+    assert f"damaged checkpoint {ckpts[4]}: not a valid" in err
+    assert f"damaged checkpoint {ckpts[3]}: tensor data checksum mismatch" in err
+    assert "resuming from the newest good checkpoint, step_00000002.safetensors (step 2)" in err
+    for step in (3, 4):  # kept for inspection under another name, and written again by the resumed run
+        assert ckpts[step].with_name(ckpts[step].name + ".corrupt").is_file()
+    reference = dict(list_checkpoints(world / "run" / "checkpoints"))
+    for step in (1, 2, 3, 4):  # every tensor (model, AdamW, RNG) of every step, byte for byte
+        assert read_meta(ckpts[step])[DIGEST_KEY] == read_meta(reference[step])[DIGEST_KEY], step
+    a, _, _ = load_checkpoint(world / "run" / "model.safetensors")
+    b, _, _ = load_checkpoint(run / "model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_with_every_checkpoint_damaged_stops_and_changes_nothing(world, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(world / "run", run)
+    (run / "model.safetensors").unlink()
+    for _, path in list_checkpoints(run / "checkpoints"):
+        damage.truncate(path, 0.9)
+    before = damage.snapshot(run)
+    assert main(_train_argv(world / "data", run)) == 1
+    damage.assert_one_line_error(capsys.readouterr().err, "train", run / "checkpoints", "every checkpoint is damaged")
+    assert damage.snapshot(run) == before
