@@ -4,6 +4,8 @@ A shard folder holds `<prefix>-000000.tar`, `<prefix>-000001.tar`, ... and `mani
 Each tar is a WebDataset shard: one record per clip, every member named `<clip_id>.<field>`, the
 members of a record contiguous and sorted by field name; records keep the order they were written.
 Arrays are `.npy` (np.save, little-endian, C order, never pickled; loaded with allow_pickle=False).
+Compact records (ShardWriter(compact=True)) store each `.npy` member as `<field>.npy.z`, a lossless
+encoding (data.flow_codec) that decodes to the same bytes; readers accept plain and compact records.
 
 Record schema (version 1). T frames, Nc points of camera `<cam>`, H x W its image, D robot
 configuration size, G grippers. "bits" = np.packbits of the row-major boolean array (big bit order,
@@ -64,6 +66,7 @@ from typing import IO, Any
 import numpy as np
 
 from pointworld.atomic import atomic_open, atomic_write_text
+from pointworld.data.flow_codec import compact_fields, expand_fields
 from pointworld.errors import CorruptFileError
 from pointworld.types import (
     CameraFlows,
@@ -311,9 +314,12 @@ def _decode_camera(rec: _Record, name: str) -> CameraFlows:
 
 
 def decode_clip(clip_id: str, fields: dict[str, bytes], where: str = "") -> RawClip:
-    """{field name: bytes} of one record -> RawClip. Errors: ValueError naming `where` and the field."""
+    """{field name: bytes} of one record -> RawClip. Errors: ValueError naming `where` and the field.
+
+    Compact members (`<field>.npy.z`, data.flow_codec) are decoded to their exact plain bytes first."""
     rec = _Record(f"{where}: clip {clip_id}" if where else f"clip {clip_id}", fields)
     try:
+        rec.fields = expand_fields(fields)
         names = rec.json("cameras.json")
         if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
             raise ValueError(f"{rec.where}: cameras.json must be a non-empty list of camera names")
@@ -690,8 +696,10 @@ class ShardWriter:
         prefix: str = "shard",
         max_clips_per_shard: int = 32,
         resume: bool = True,
+        compact: bool = False,
     ) -> None:
         _check_name("prefix", prefix)
+        self.compact = compact  # store .npy members in the lossless compact encoding (data.flow_codec)
         if max_clips_per_shard < 1:
             raise ValueError(f"max_clips_per_shard: must be >= 1, got {max_clips_per_shard}")
         self.out_dir = Path(out_dir)
@@ -756,6 +764,8 @@ class ShardWriter:
         if clip.clip_id in self._ids:
             raise ValueError(f"clip_id {clip.clip_id!r} is already in {self.out_dir}; skip existing clips")
         fields = encode_clip(clip)  # encode first: a bad clip leaves the writer untouched
+        if self.compact:
+            fields = compact_fields(fields)
         if stats is not None:
             self.set_stats(stats)
         if self._open is None:

@@ -116,7 +116,8 @@ def generate(
         raise ValueError(f"seed: must be >= 0, got {seed}")
     if Path(out).exists() and not Path(out).is_dir():
         raise ValueError(f"out: {out} is a file; expected a shard folder (new or to resume)")
-    writer = ShardWriter(out, prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD, resume=True)
+    # compact: lossless (data.flow_codec), ~14x smaller than plain .npy members on simulated clips
+    writer = ShardWriter(out, prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD, resume=True, compact=True)
     stored = writer.existing_clip_ids
     previous_seed = writer.stats.get("seed")
     if stored and previous_seed is not None and previous_seed != seed:
