@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pointworld.model.commands",
     "pointworld.train.commands",
     "pointworld.eval.commands",
+    "pointworld.model.official.commands",
 )
 
 

@@ -19,6 +19,7 @@ import json
 import os
 import pickle
 import re
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +129,8 @@ def load_release_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint: no file {path}")
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; anything else is not a release file
+        raise CheckpointError(f"checkpoint: {path} is not a readable torch.save file (not a zip archive)")
     try:
         with torch.serialization.safe_globals(ALLOWED_GLOBALS):
             ckpt = torch.load(path, map_location="cpu", weights_only=True)

@@ -125,7 +125,9 @@ class OfficialPointWorld(nn.Module):
         image_feat = self.image_proj(image) * x.scene_exists[:, None]
         out = self.scene_fuse(torch.cat([self.image_norm(image_feat), self.scene_raw_norm(self.scene_raw_proj(raw))], 1))
         if capture is not None:
-            capture.update(scene_features_norm=raw, dino_patch_tokens=tokens, dino_aggregated=image,
+            v, h, w, _ = tokens.shape
+            layers = tokens.view(v, h * w, len(self.cfg.vit_layers), -1).permute(2, 0, 1, 3)  # (L, V, h w, D)
+            capture.update(scene_features_norm=raw, dino_patch_tokens=layers, dino_aggregated=image,
                            dino_point_has_feature=has, scene_encoder2d_out=image_feat, scene_feat0=out)  # fmt: skip
         return out
 
