@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED := 0
 
-.PHONY: setup demo test lint pytest clean
+.PHONY: setup demo test lint pytest clean browser
 
 setup: $(STAMP)
 
@@ -25,7 +25,12 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 
-pytest: $(STAMP)
+# The viewer tests (tests/viz) drive a real headless browser: Debian's chromium, installed when absent.
+browser:
+	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
+		|| echo 'make browser: could not install chromium (not root?); the browser tests in tests/viz will skip'
+
+pytest: $(STAMP) browser
 	$(BIN)/pytest
 
 test: lint pytest

@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pointworld.train.commands",
     "pointworld.eval.commands",
     "pointworld.model.official.commands",
+    "pointworld.viz.commands",
 )
 
 

@@ -1,0 +1,116 @@
+"""`pointworld view data|rollout|task`: the browser viewer (viser) and the task GUI.
+
+Each view starts a viser server on 127.0.0.1 (--host to change, with a warning) and serves until
+Ctrl-C; it never waits on the terminal. With --export FILE.html|.viser and/or --screenshot FILE.png it
+writes those and exits instead (the .html opens offline, without Python).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pointworld.viz.server import DEFAULT_HOST, DEFAULT_PORT
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 1280x800, got {text!r}") from None
+    return width, height
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default=DEFAULT_HOST, help="address to bind (default 127.0.0.1, this machine only)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="port (0 = any free port)")
+    p.add_argument("--export", type=Path, default=None,
+                   help="write the view (all steps) to FILE.html (opens offline) or FILE.viser, then exit")
+    p.add_argument("--screenshot", type=Path, default=None,
+                   help="write a PNG of the view (headless Chromium), then exit")
+    p.add_argument("--screenshot-size", type=_size, default=(1280, 800), help="WIDTHxHEIGHT of --screenshot")
+    p.add_argument("--step", type=int, default=None, help="time step to show first (and to screenshot)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    view = sub.add_parser("view", help="inspect data, predictions and plans in the browser; specify tasks")
+    vsub = view.add_subparsers(dest="view_command", metavar="VIEW")
+    vsub.required = True
+
+    p = vsub.add_parser("data", help="browse the clips of a shard folder: cloud, cameras, robot, GT flows")
+    p.add_argument("data", type=Path, help="shard folder (sim or annotated)")
+    p.add_argument("--clip", default=None, help="clip id or manifest index to open first")
+    p.add_argument("--max-points", type=int, default=40000, help="scene points drawn per clip")
+    _common(p)
+    p.set_defaults(func=run_view_data)
+
+
+def _clip_number(index, clip: str | None) -> int:
+    """Manifest index of --clip (an id or a number); 0 when not given."""
+    if clip is None:
+        return 0
+    if clip in index.clip_ids:
+        return index.clip_ids.index(clip)
+    if clip.isdigit() and int(clip) < len(index):
+        return int(clip)
+    raise ValueError(f"--clip: {clip!r} is neither a clip id of {index.root} nor an index below {len(index)}")
+
+
+def _open_index(folder: Path):
+    from pointworld.data.dataset import ShardIndex
+
+    if not folder.is_dir():
+        raise FileNotFoundError(f"data: no such folder {folder}")
+    return ShardIndex(folder)
+
+
+def finish(server, args: argparse.Namespace, steps, set_step) -> int:
+    """Export / screenshot and stop, or serve until Ctrl-C. `steps` are those an export records."""
+    from pointworld.viz.browser import screenshot
+    from pointworld.viz.export import check_export_path, export_view
+    from pointworld.viz.server import serve_until_interrupted, url_of
+
+    if args.export is None and args.screenshot is None:
+        print(f"pointworld view: open {url_of(server, args.host)} in a browser; Ctrl-C stops", flush=True)
+        serve_until_interrupted(server)
+        return 0
+    try:
+        if args.export is not None:
+            check_export_path(args.export)
+        if args.screenshot is not None:
+            shot = screenshot(url_of(server), args.screenshot, size=args.screenshot_size)
+            print(f"pointworld view: wrote {shot}", flush=True)
+        if args.export is not None:
+            path = export_view(server, args.export, steps, set_step)
+            print(f"pointworld view: wrote {path}", flush=True)
+    except RuntimeError as exc:
+        print(f"pointworld view: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        server.stop()
+    return 0
+
+
+def run_view_data(args: argparse.Namespace) -> int:
+    from pointworld.viz.data_view import DataViewer
+    from pointworld.viz.server import start_server
+
+    index = _open_index(args.data)
+    first = _clip_number(index, args.clip)
+    if args.max_points < 1:
+        raise ValueError(f"--max-points: must be at least 1, got {args.max_points}")
+    server = start_server(args.host, args.port, label="pointworld data")
+    try:
+        viewer = DataViewer(server, index, max_points=args.max_points)
+        if first:
+            viewer.show_clip(first)
+        last = viewer.view.num_frames - 1
+        if args.step is not None:
+            if not 0 <= args.step <= last:
+                raise ValueError(f"--step: expected 0..{last} for clip {viewer.view.clip_id}, got {args.step}")
+            viewer.set_step(args.step)
+    except BaseException:
+        server.stop()
+        raise
+    return finish(server, args, range(last + 1), viewer.set_step)
