@@ -136,12 +136,29 @@ def test_runner_reports_the_ratio_to_zero_motion_per_model(rng):
     clips = [random_flow_clip(rng, num_points=50, horizon=4, domain="sim") for _ in range(4)]
     for c in clips:
         c.future_positions[:, :10] += 0.05
-    res = evaluate_models({"zero_motion": ZeroMotion(), "same": ZeroMotion()}, iter(clips), EvalConfig())
+    models = {"zero_motion": ZeroMotion(), "halfway": _Halfway(0.5), "most_of_the_way": _Halfway(0.8)}
+    res = evaluate_models(models, iter(clips), EvalConfig())
     assert "l2_moved_vs_zero_motion" not in res["zero_motion"]
-    block = res["same"]["l2_moved_vs_zero_motion"]
-    assert block["ratio"] == pytest.approx(res["same"]["l2_moved"] / res["zero_motion"]["l2_moved"])
-    assert block["ratio"] == pytest.approx(1.0) and block["num_clips"] == 4
-    assert len(res["same"]["l2_moved_per_clip"]) == 4
+    for name, left in (("halfway", 0.5), ("most_of_the_way", 0.2)):
+        # Every error is `left` times zero motion's, so every clip's ratio and the pooled ratio are `left`.
+        block = res[name]["l2_moved_vs_zero_motion"]
+        assert block["ratio"] == pytest.approx(res[name]["l2_moved"] / res["zero_motion"]["l2_moved"])
+        assert block["ratio"] == pytest.approx(left, rel=1e-5) and block["num_clips"] == 4
+        assert block["ci"][0] == pytest.approx(left, rel=1e-5) and block["ci"][1] == pytest.approx(left, rel=1e-5)
+        assert len(res[name]["l2_moved_per_clip"]) == 4
+
+
+class _Halfway(nn.Module):
+    """Predicts x0 + fraction * (true displacement): a model whose error is known exactly."""
+
+    def __init__(self, fraction: float) -> None:
+        super().__init__()
+        self.fraction = fraction
+
+    def forward(self, batch):
+        x0 = batch.scene_points[None]  # (1, sum N, 3)
+        positions = x0 + self.fraction * (batch.future_positions - x0)  # (H, sum N, 3)
+        return positions, torch.zeros(positions.shape[:2])
 
 
 class _Shift(nn.Module):

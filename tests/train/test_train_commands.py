@@ -35,16 +35,25 @@ def test_train_then_eval_cli(shard_dir, tmp_path, capsys):
     assert summary["eval"]["num_clips"] == 4
     _check_tensorboard(run, steps=[1, 2, 3])
 
+    other = tmp_path / "other"  # a second GBND (another seed, one step): the --gbnd-checkpoint
+    assert main(["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1", "--data", str(shard_dir),
+                 "--out", str(other), "--steps", "1", "--batch-size", "2", "--seed", "7", "--no-progress"]) == 0
+    capsys.readouterr()
     code = main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--baselines",
-                 "zero_motion,gripper_follow,gbnd", "--gbnd-checkpoint", str(run), "--json"])
+                 "zero_motion,gripper_follow,gbnd", "--gbnd-checkpoint", str(other), "--json"])
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     for block in (result, *result["baselines"].values()):
         for key in ("l2", "l2_moved", "l2_static", "l2_moved_per_step", "num_clips"):
             assert key in block
         assert block["num_clips"] == 4 and len(block["l2_moved_per_step"]) == 3
-    # The model and the gbnd baseline are the same checkpoint here: identical numbers.
-    assert result["l2"] == pytest.approx(result["baselines"]["gbnd"]["l2"])
+    # The baseline slot evaluates the checkpoint it was given, exactly as the model slot would...
+    assert main(["eval", "--checkpoint", str(other), "--data", str(shard_dir), "--json"]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert result["baselines"]["gbnd"]["l2"] == pytest.approx(alone["l2"], rel=1e-6)
+    # ...and not the model's: two different checkpoints, two different numbers.
+    # (Barely trained, they differ by ~3e-4 relative, far above the 1e-6 the equality above allows.)
+    assert abs(result["l2"] - alone["l2"]) > 1e-5 * alone["l2"]
     assert result["baselines"]["zero_motion"]["l2"] > 0
 
 
@@ -66,15 +75,12 @@ def test_eval_cli_bad_input(shard_dir, capsys):
 
 
 def test_kill_9_then_rerun_gives_the_uninterrupted_result(shard_dir, tmp_path, capsys):
-    import os
-    import signal
-    import subprocess
-    import sys
     import time
 
     import torch
 
-    from pointworld.train.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint
+    from pointworld.train.checkpoint import list_checkpoints, load_checkpoint
+    from tests.faults.killer import run_killed
 
     def argv(out):
         return ["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1", "--data", str(shard_dir),
@@ -84,26 +90,10 @@ def test_kill_9_then_rerun_gives_the_uninterrupted_result(shard_dir, tmp_path, c
     assert main(argv(tmp_path / "full")) == 0
     capsys.readouterr()
     run = tmp_path / "killed"
-    # Same thread count as this process: bit-exact comparisons need the same float reduction order.
-    env = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))
-    proc = subprocess.Popen([sys.executable, "-m", "pointworld.cli", *argv(run)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline and proc.poll() is None:
-            found = list_checkpoints(run / "checkpoints")
-            if found and found[-1][0] >= 3:
-                break
-            time.sleep(0.05)
-        killed = proc.poll() is None
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    if killed:
-        assert latest_checkpoint(run / "checkpoints") is not None
-        assert not (run / "model.safetensors").exists()
+    # SIGKILL right after the step-3 checkpoint, every time (no race with a fast run that might finish first).
+    run_killed("after-checkpoint:3", argv(run))
+    assert list_checkpoints(run / "checkpoints")[-1][0] == 3
+    assert not (run / "model.safetensors").exists()
     # TensorBoard orders event files by the second they were opened in: resume in a later second, as any
     # real resume does, so that the rerun's file sorts after the killed run's.
     time.sleep(1.1)
