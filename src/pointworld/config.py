@@ -250,7 +250,20 @@ def _model_preset(enc: dict, dec: dict, strides: tuple[int, ...], **kw) -> Model
 
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
-    # CPU-sized: trains on 2 CPU cores.
+    # Scaling-study sizes below tiny (recipes/scaling.sh): 0.22 M and 1.0 M parameters, same layout.
+    "nano": _model_preset(
+        _stages((1, 1, 1, 1), (16, 24, 32, 40), (2, 2, 4, 4), 128),
+        _stages((1, 1, 1), (16, 24, 32), (2, 2, 4), 128),
+        (1, 2, 2, 2),
+        drop_path=0.0,
+    ),
+    "micro": _model_preset(
+        _stages((1, 1, 1, 1), (32, 48, 64, 96), (2, 4, 4, 6), 128),
+        _stages((1, 1, 1), (32, 48, 64), (2, 4, 4), 128),
+        (1, 2, 2, 2),
+        drop_path=0.0,
+    ),
+    # CPU-sized: trains on 2 CPU cores (2.3 M parameters).
     "tiny": _model_preset(
         _stages((1, 1, 2, 1), (32, 64, 96, 128), (2, 4, 6, 8), 128),
         _stages((1, 1, 1), (48, 64, 96), (2, 4, 6), 128),

@@ -1,7 +1,7 @@
 """`pointworld eval`: A.8 metrics of a trained model and the baselines on a shard folder.
 
     pointworld eval --checkpoint RUN --data DIR [--baselines zero_motion,gripper_follow,gbnd \
-        --gbnd-checkpoint GBND_RUN] [--expert-checkpoint EXPERT_RUN --filter-cache DIR] \
+        [--gbnd-checkpoint GBND_RUN]] [--expert-checkpoint EXPERT_RUN --filter-cache DIR] \
         [--window W] [--num-cameras K] [--max-clips N] [--json]
 
 JSON: the model's l2, l2_moved, l2_static, *_per_step curves and num_clips at the top level, and
@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", help="trained model: checkpoint file or run folder")
     p.add_argument("--data", required=True, help="evaluation shard folder")
     p.add_argument("--baselines", default="", help="comma list of zero_motion, gripper_follow, gbnd")
-    p.add_argument("--gbnd-checkpoint", help="trained GBND baseline (checkpoint file or run folder)")
+    p.add_argument("--gbnd-checkpoint",
+                   help="trained GBND baseline (checkpoint file or run folder); default: the shipped one")
     p.add_argument("--expert-checkpoint", help="expert model for confidence filtering (A.8)")
     p.add_argument("--filter-cache", help="folder of cached expert low-confidence voxel sets (built if absent)")
     p.add_argument("--window", type=int, default=None,
@@ -42,6 +43,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", choices=("cpu", "cuda"), default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_eval)
+
+
+def shipped_gbnd_checkpoint() -> Path | None:
+    """The GBND baseline shipped beside the model (pointworld/checkpoints/gbnd), or None when absent."""
+    from importlib.resources import files
+
+    path = Path(str(files("pointworld") / "checkpoints" / "gbnd" / "model.safetensors"))
+    return path if path.is_file() else None
 
 
 def _baseline_names(text: str) -> list[str]:
@@ -107,7 +116,10 @@ def run_eval(args: argparse.Namespace) -> int:
     if not args.checkpoint and not baselines:
         raise ValueError("--checkpoint: give a trained model, --baselines, or both")
     if "gbnd" in baselines and not args.gbnd_checkpoint:
-        raise ValueError("--baselines gbnd: needs --gbnd-checkpoint (train it with `pointworld train --model gbnd`)")
+        args.gbnd_checkpoint = shipped_gbnd_checkpoint()
+        if args.gbnd_checkpoint is None:
+            raise ValueError("--baselines gbnd: no shipped GBND checkpoint in this install; give --gbnd-checkpoint "
+                             "(train one with `pointworld train --model gbnd`)")
 
     models, strategies, info = {}, {}, {}
     train_config = None  # the preprocessing of the evaluated run applies to every model (same clips for all)
@@ -119,6 +131,7 @@ def run_eval(args: argparse.Namespace) -> int:
     for name in baselines:
         if name == "gbnd":
             models[name], gbnd_meta = load_trained_model(args.gbnd_checkpoint, device)
+            info["gbnd_checkpoint"] = str(args.gbnd_checkpoint)
             if not args.checkpoint:
                 train_config = gbnd_meta.get("train_config")
         else:
