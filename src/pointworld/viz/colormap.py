@@ -50,11 +50,12 @@ def legend_image(vmin: float, vmax: float, label: str, name: str = "viridis", lo
     width, height = size
     dpi = 100
     fig = plt.figure(figsize=(width / dpi, height / dpi), dpi=dpi)
-    ax = fig.add_axes([0.05, 0.55, 0.9, 0.3])
+    ax = fig.add_axes([0.05, 0.55, 0.9, 0.3] if label else [0.05, 0.45, 0.9, 0.45])
     norm = LogNorm(vmin, vmax) if log else Normalize(vmin, vmax)
     fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=name), cax=ax, orientation="horizontal")
     ax.tick_params(labelsize=7)
-    ax.set_title(label, fontsize=8)
+    if label:
+        ax.set_title(label, fontsize=8)
     buf = io.BytesIO()
     fig.savefig(buf, format="raw", dpi=dpi)
     plt.close(fig)

@@ -45,6 +45,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(p)
     p.set_defaults(func=run_view_data)
 
+    p = vsub.add_parser("rollout", help="a model's predicted flows vs ground truth: error, sigma, baselines, metrics")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="world model checkpoint (default: the shipped pointworld/checkpoints/tiny)")
+    p.add_argument("--data", type=Path, default=None, help="shard folder with ground truth (or --demo)")
+    p.add_argument("--demo", action="store_true",
+                   help="the scene of `pointworld demo` (simulated now; same seed, clip and category)")
+    p.add_argument("--clip", default=None, help="clip id or manifest index to open first")
+    p.add_argument("--baselines", default="zero_motion,gripper_follow",
+                   help="comma list of zero_motion, gripper_follow (empty: the model only)")
+    p.add_argument("--max-scene-points", type=int, default=None,
+                   help="cap on scene points (default: the checkpoint's training cap); smaller is faster")
+    p.add_argument("--no-model", action="store_true", help="baselines only (no checkpoint)")
+    _common(p)
+    p.set_defaults(func=run_view_rollout)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Reject a bad --export name before any work is done."""
+    from pointworld.viz.export import check_export_path
+
+    if args.export is not None:
+        check_export_path(args.export)
+
 
 def _clip_number(index, clip: str | None) -> int:
     """Manifest index of --clip (an id or a number); 0 when not given."""
@@ -68,7 +91,7 @@ def _open_index(folder: Path):
 def finish(server, args: argparse.Namespace, steps, set_step) -> int:
     """Export / screenshot and stop, or serve until Ctrl-C. `steps` are those an export records."""
     from pointworld.viz.browser import screenshot
-    from pointworld.viz.export import check_export_path, export_view
+    from pointworld.viz.export import export_view
     from pointworld.viz.server import serve_until_interrupted, url_of
 
     if args.export is None and args.screenshot is None:
@@ -76,8 +99,6 @@ def finish(server, args: argparse.Namespace, steps, set_step) -> int:
         serve_until_interrupted(server)
         return 0
     try:
-        if args.export is not None:
-            check_export_path(args.export)
         if args.screenshot is not None:
             shot = screenshot(url_of(server), args.screenshot, size=args.screenshot_size)
             print(f"pointworld view: wrote {shot}", flush=True)
@@ -96,6 +117,7 @@ def run_view_data(args: argparse.Namespace) -> int:
     from pointworld.viz.data_view import DataViewer
     from pointworld.viz.server import start_server
 
+    check_outputs(args)
     index = _open_index(args.data)
     first = _clip_number(index, args.clip)
     if args.max_points < 1:
@@ -114,3 +136,77 @@ def run_view_data(args: argparse.Namespace) -> int:
         server.stop()
         raise
     return finish(server, args, range(last + 1), viewer.set_step)
+
+
+def _rollout_inputs(args: argparse.Namespace):
+    """(clip ids, function reading raw clip i, world model or None, preprocessing) of `view rollout`."""
+    import dataclasses
+
+    from pointworld.viz.rollout_scene import checkpoint_preprocess
+
+    world_model, checkpoint = None, None
+    if not args.no_model:
+        from pointworld.demo import load_world_model
+
+        world_model, checkpoint = load_world_model(args.checkpoint)
+        if checkpoint is None:
+            print("pointworld view rollout: WARNING: no shipped checkpoint; an UNTRAINED model predicts",
+                  file=sys.stderr, flush=True)  # fmt: skip
+    from pointworld.config import PreprocessConfig
+
+    preprocess = checkpoint_preprocess(checkpoint) if checkpoint is not None else PreprocessConfig()
+    if args.max_scene_points is not None:
+        if args.max_scene_points < 1:
+            raise ValueError(f"--max-scene-points: must be at least 1, got {args.max_scene_points}")
+        preprocess = dataclasses.replace(preprocess, max_scene_points=args.max_scene_points)
+    if args.demo == (args.data is not None):
+        raise ValueError("--data: give a shard folder or --demo (exactly one)")
+    if args.demo:
+        from pointworld.demo import DEMO_CATEGORY, DEMO_CLIP_INDEX, DEMO_SEED, simulate_scene
+
+        raw = simulate_scene(DEMO_SEED, DEMO_CLIP_INDEX, DEMO_CATEGORY).clip
+        return [raw.clip_id], (lambda i: raw), world_model, preprocess
+    index = _open_index(args.data)
+    return list(index.clip_ids), index.read, world_model, preprocess
+
+
+def run_view_rollout(args: argparse.Namespace) -> int:
+    from pointworld.viz.rollout_scene import build_rollout
+    from pointworld.viz.rollout_view import RolloutViewer
+    from pointworld.viz.server import start_server
+
+    check_outputs(args)
+    baselines = tuple(b.strip() for b in args.baselines.split(",") if b.strip())
+    if args.no_model and not baselines:
+        raise ValueError("--no-model: also give --baselines")
+    clip_ids, read, world_model, preprocess = _rollout_inputs(args)
+    first = 0
+    if args.clip is not None:
+        if args.clip in clip_ids:
+            first = clip_ids.index(args.clip)
+        elif args.clip.isdigit() and int(args.clip) < len(clip_ids):
+            first = int(args.clip)
+        else:
+            raise ValueError(f"--clip: {args.clip!r} is neither a clip id nor an index below {len(clip_ids)}")
+    first_rollout = build_rollout(read(first), preprocess, world_model, baselines)  # errors before serving
+    cache = {first: first_rollout}
+
+    def load(i: int):
+        if i not in cache:
+            cache[i] = build_rollout(read(i), preprocess, world_model, baselines)
+        return cache[i]
+
+    server = start_server(args.host, args.port, label="pointworld rollout")
+    try:
+        ordered = [clip_ids[first]] + [c for j, c in enumerate(clip_ids) if j != first]
+        order = [first] + [j for j in range(len(clip_ids)) if j != first]
+        viewer = RolloutViewer(server, ordered, lambda k: load(order[k]))
+        horizon = viewer.rollout.horizon
+        if args.step is not None:
+            if not 1 <= args.step <= horizon:
+                raise ValueError(f"--step: expected 1..{horizon}, got {args.step}")
+            viewer.set_step(args.step)
+    except BaseException:
+        server.stop()
+        raise
+    return finish(server, args, range(1, horizon + 1), viewer.set_step)

@@ -52,3 +52,33 @@ def export_view(server: viser.ViserServer, path: str | os.PathLike, steps: Itera
     else:
         atomic_write_bytes(path, serializer.serialize())
     return path
+
+
+def read_recording(path: str | os.PathLike) -> dict:
+    """The content of a .viser recording (or of the scene embedded in an exported .html page):
+    {'duration': seconds, 'viser_version', 'messages': [(time, message dict), ...]} with binary arrays left as
+    placeholders. For checking an export without a browser."""
+    import base64
+    import re
+
+    import msgspec.msgpack
+    import zstandard
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"recording: no such file {path}")
+    data = path.read_bytes()
+    if path.suffix.lower() == ".html":
+        found = re.search(rb'__VISER_EMBED_DATA__="([A-Za-z0-9+/=]*)"', data)
+        if found is None:
+            raise ValueError(f"recording: {path} holds no embedded viser scene")
+        data = base64.b64decode(found.group(1))
+    try:
+        inner_size = int.from_bytes(data[:8], "little")
+        inner = zstandard.ZstdDecompressor().decompress(data[8:], max_output_size=inner_size)
+        length = int.from_bytes(inner[:8], "little")
+        payload = msgspec.msgpack.decode(inner[8 : 8 + length])
+    except (zstandard.ZstdError, msgspec.DecodeError, ValueError) as exc:
+        raise ValueError(f"recording: {path} is not a viser recording ({exc})") from None
+    return {"duration": payload["durationSeconds"], "viser_version": payload["viserVersion"],
+            "messages": [tuple(m) for m in payload["messages"]]}  # fmt: skip
