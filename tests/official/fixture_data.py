@@ -45,8 +45,8 @@ def clip_inputs(clip: str) -> OfficialInputs:
     if clip == "unique_voxel":
         depth = torch.stack([g(f"cam{c}_initial_depth") for c in (0, 1)])
     else:  # shard clips: the depth image is the shard's uint16 millimetres / 1000
-        depth = torch.stack([torch.from_numpy(shard_array(f"{m['key']}.{s}_initial_depth.npy").astype(np.float32) / 1000)
-                             for s in m["camera_order_serials"]])  # fmt: skip
+        mm = [shard_array(f"{m['key']}.{s}_initial_depth.npy") for s in m["camera_order_serials"]]
+        depth = torch.stack([torch.from_numpy(d.astype(np.float32) / 1000) for d in mm])
     return OfficialInputs(
         scene_coord0=g("scene_coord0"), scene_features=g("scene_features_raw"), scene_exists=g("scene_exists"),
         robot_flows=g("robot_flows"), robot_features=g("robot_features_raw"), robot_exists=g("robot_exists"),

@@ -8,9 +8,9 @@ import json
 
 import pytest
 import torch
+from fixture_data import CHECKPOINT
 from safetensors.torch import load_file
 
-from fixture_data import CHECKPOINT
 from pointworld.cli import main as cli_main
 from pointworld.model.official.convert import (
     ALLOWED_GLOBALS,
@@ -121,7 +121,9 @@ def test_cli_convert_official(tmp_path, capsys):
     ckpt = _release()
     ckpt["model_contract"]["ptv3_size"] = "huge"
     torch.save(ckpt, tmp_path / "bad.pt")
-    assert cli_main(["convert", "official", "--checkpoint", str(tmp_path / "bad.pt"), "--out", str(tmp_path / "x")]) == 2
+    assert (
+        cli_main(["convert", "official", "--checkpoint", str(tmp_path / "bad.pt"), "--out", str(tmp_path / "x")]) == 2
+    )
     assert "unknown size" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from fixture_data import CHECKPOINT, clip_inputs, reference
+
 from pointworld.model.official.convert import convert_checkpoint, load_converted
 
 EXACT = 1e-6  # before the backbone: identical operations

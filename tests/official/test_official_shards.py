@@ -8,8 +8,8 @@ import tarfile
 import numpy as np
 import pytest
 import torch
-
 from fixture_data import SHARD, meta, reference, shard_array
+
 from pointworld.data.official_shards import (
     decode_record,
     encode_record,

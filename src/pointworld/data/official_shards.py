@@ -279,7 +279,8 @@ def to_raw_clip(clip: OfficialClip) -> RawClip:
                                    depth_valid=cam.scene_depth_valid_mask[0].copy()))  # fmt: skip
     openness = np.clip(1.0 - clip.gripper_positions.astype(np.float64) / FINGER_CLOSED, 0.0, 1.0)
     robot = RobotTrajectory(EMBODIMENT, clip.joint_positions.astype(np.float64), openness.astype(np.float32)[:, None])
-    stored = {"key": clip.key, "gripper_positions": clip.gripper_positions.tolist(), "gripper_open": clip.gripper_open.tolist(),
+    stored = {"key": clip.key, "gripper_positions": clip.gripper_positions.tolist(),
+              "gripper_open": clip.gripper_open.tolist(),
               "gripper_pose": clip.gripper_pose.tolist(), "joint_positions": clip.joint_positions.tolist(),
               "extrinsics": {c.name: c.extrinsic.tolist() for c in clip.cameras},
               "jpeg": {c.name: c.initial_rgb.hex() for c in clip.cameras},
@@ -324,7 +325,9 @@ def _gripper_pose(traj: RobotTrajectory) -> np.ndarray:
 def from_raw_clip(clip: RawClip) -> OfficialClip:
     """An official record of our RawClip (Franka + 2F-85 embodiment; stored official fields reused if present)."""
     if clip.robot.embodiment != EMBODIMENT:
-        raise ValueError(f"robot.embodiment: the official layout holds {EMBODIMENT!r} clips, got {clip.robot.embodiment!r}")
+        raise ValueError(
+            f"robot.embodiment: the official layout holds {EMBODIMENT!r} clips, got {clip.robot.embodiment!r}"
+        )
     stored = clip.metadata.get(METADATA_KEY, {})
     T = clip.num_frames
     cameras = []
@@ -364,5 +367,6 @@ def from_raw_clip(clip: RawClip) -> OfficialClip:
         joint_positions=field_or("joint_positions", q[:, :7], np.float32),
         gripper_positions=field_or("gripper_positions", (1.0 - openness) * FINGER_CLOSED, np.float32),
         gripper_open=field_or("gripper_open", openness > 0.5, np.bool_),
-        gripper_pose=np.asarray(stored["gripper_pose"], np.float32) if "gripper_pose" in stored else _gripper_pose(clip.robot),
+        gripper_pose=(np.asarray(stored["gripper_pose"], np.float32) if "gripper_pose" in stored
+                      else _gripper_pose(clip.robot)),
     )  # fmt: skip

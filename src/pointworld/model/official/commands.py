@@ -26,7 +26,7 @@ def register(sub) -> None:
     csub.required = True
     off = csub.add_parser(
         "official",
-        help="an NVlabs/PointWorld release checkpoint (small-droid, large-droid, ...) -> model.safetensors + config.json",
+        help="an NVlabs/PointWorld release checkpoint (small-droid, ...) -> model.safetensors + config.json",
         description="Reads the torch.save checkpoint with weights_only=True (no pickled code runs), checks its "
         "contract, keys and shapes, and writes a pointworld checkpoint folder; refuses and writes nothing otherwise.",
     )

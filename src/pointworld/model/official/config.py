@@ -126,7 +126,9 @@ def official_config(ptv3_size: str, predictor_dim: int, patch_size: int, **field
         raise ValueError(f"ptv3_size: unknown size {ptv3_size!r}; known: {sorted(PTV3_SIZES)}")
     size = PTV3_SIZES[ptv3_size]
     if "channels_max" in size and predictor_dim > size["channels_max"]:
-        raise ValueError(f"predictor_dim: size {ptv3_size!r} allows at most {size['channels_max']}, got {predictor_dim}")
+        raise ValueError(
+            f"predictor_dim: size {ptv3_size!r} allows at most {size['channels_max']}, got {predictor_dim}"
+        )
     if "channels_eq" in size and predictor_dim != size["channels_eq"]:
         raise ValueError(f"predictor_dim: size {ptv3_size!r} needs {size['channels_eq']}, got {predictor_dim}")
 

@@ -28,7 +28,13 @@ from safetensors import safe_open
 from safetensors.torch import save
 
 from pointworld.atomic import atomic_write_bytes, atomic_write_text
-from pointworld.model.official.config import PTV3_SIZES, OfficialConfig, config_from_dict, config_to_dict, official_config
+from pointworld.model.official.config import (
+    PTV3_SIZES,
+    OfficialConfig,
+    config_from_dict,
+    config_to_dict,
+    official_config,
+)
 from pointworld.model.official.model import OfficialPointWorld
 
 SCHEMA_VERSION = 1
@@ -38,7 +44,12 @@ MODEL_CONTRACT_KEYS = {"ptv3_size", "ptv3_patch_size", "predictor_dim", "max_sce
                        "grid_size", "depth_threshold", "norm_stats_path", "train_min_num_cameras",
                        "train_max_num_cameras", "eval_min_num_cameras", "eval_max_num_cameras"}  # fmt: skip
 # Published schema-1 checkpoints predate the camera-count fields (the release fills them with defaults).
-OPTIONAL_CONTRACT_KEYS = {"train_min_num_cameras", "train_max_num_cameras", "eval_min_num_cameras", "eval_max_num_cameras"}
+OPTIONAL_CONTRACT_KEYS = {
+    "train_min_num_cameras",
+    "train_max_num_cameras",
+    "eval_min_num_cameras",
+    "eval_max_num_cameras",
+}
 DATA_CONTRACT_KEYS = {"domains"}
 KNOWN_DOMAINS = {"droid", "behavior"}
 ALLOWED_GLOBALS = [argparse.Namespace, set]
@@ -115,7 +126,9 @@ def map_tensor(our_name: str, value: torch.Tensor) -> torch.Tensor:
     """Release layout -> ours: spconv kernels (C_out, 3, 3, 3, C_in) -> (27, C_in, C_out); FiLM (1, 1, C) -> (1, C)."""
     if our_name.endswith("cpe_conv.weight"):
         if value.ndim != 5 or value.shape[1:4] != (3, 3, 3):
-            raise CheckpointError(f"{our_name}: expected a (C_out, 3, 3, 3, C_in) spconv kernel, got {tuple(value.shape)}")
+            raise CheckpointError(
+                f"{our_name}: expected a (C_out, 3, 3, 3, C_in) spconv kernel, got {tuple(value.shape)}"
+            )
         return value.permute(1, 2, 3, 4, 0).reshape(27, value.shape[4], value.shape[0]).contiguous()
     if "_film_" in our_name:
         if value.ndim != 3 or value.shape[:2] != (1, 1):
@@ -151,7 +164,9 @@ def load_release_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 def _contracts(ckpt: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
     unknown = sorted(set(ckpt) - TOP_LEVEL_KEYS)
     if unknown:
-        raise CheckpointError(f"checkpoint: unknown top-level keys {unknown}; this converter knows {sorted(TOP_LEVEL_KEYS)}")
+        raise CheckpointError(
+            f"checkpoint: unknown top-level keys {unknown}; this converter knows {sorted(TOP_LEVEL_KEYS)}"
+        )
     version = ckpt.get("checkpoint_schema_version")
     if version != SCHEMA_VERSION:
         raise CheckpointError(f"checkpoint_schema_version: expected {SCHEMA_VERSION}, got {version!r}")
@@ -166,10 +181,13 @@ def _contracts(ckpt: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
         raise CheckpointError(f"data_contract: expected fields {sorted(DATA_CONTRACT_KEYS)}, got {sorted(data_c)}")
     domains = list(data_c["domains"])
     if not domains or not set(domains) <= KNOWN_DOMAINS:
-        raise CheckpointError(f"data_contract.domains: expected a non-empty subset of {sorted(KNOWN_DOMAINS)}, got {domains}")
+        raise CheckpointError(
+            f"data_contract.domains: expected a non-empty subset of {sorted(KNOWN_DOMAINS)}, got {domains}"
+        )
     if model_c["ptv3_size"] not in PTV3_SIZES:
         raise CheckpointError(
-            f"model_contract.ptv3_size: unknown size {model_c['ptv3_size']!r} (attention heads are not in the weights); "
+            f"model_contract.ptv3_size: unknown size {model_c['ptv3_size']!r} (attention heads are not in the "
+            "weights); "
             f"known: {sorted(PTV3_SIZES)}"
         )
     return model_c, domains
@@ -193,10 +211,14 @@ def release_config(ckpt: dict[str, Any]) -> OfficialConfig:
         raise CheckpointError(f"model.{vit}rope_embed.periods: head dim {head_dim} does not divide width {dim}")
     proj_in = shape(vit.replace("dinov3.", "") + "feat_proj.weight")[1]
     if proj_in != dim * len(VIT_LAYERS):
-        raise CheckpointError(f"model.feat_proj.weight: expected {dim * len(VIT_LAYERS)} inputs (4 layers x {dim}), got {proj_in}")
+        raise CheckpointError(
+            f"model.feat_proj.weight: expected {dim * len(VIT_LAYERS)} inputs (4 layers x {dim}), got {proj_in}"
+        )
     step = shape("norm_stats_per_step_mean")
     if step[0] != len(domains):
-        raise CheckpointError(f"model.norm_stats_per_step_mean: {step[0]} domains of statistics, contract names {domains}")
+        raise CheckpointError(
+            f"model.norm_stats_per_step_mean: {step[0]} domains of statistics, contract names {domains}"
+        )
     try:
         return official_config(
             str(model_c["ptv3_size"]), int(model_c["predictor_dim"]), int(model_c["ptv3_patch_size"]),

@@ -29,7 +29,12 @@ from torch import nn
 from pointworld.model.official.config import OfficialConfig
 from pointworld.model.official.dinov3 import DinoV3
 from pointworld.model.official.image_features import normalise_images, point_image_features
-from pointworld.model.official.ptv3 import grid_coordinates, official_level, use_official_pooling, use_spconv_convolution
+from pointworld.model.official.ptv3 import (
+    grid_coordinates,
+    official_level,
+    use_official_pooling,
+    use_spconv_convolution,
+)
 from pointworld.model.ptv3 import PointTransformerV3
 
 VAR_FLOOR, VAR_CEILING = 1e-6, 1e2
@@ -101,8 +106,13 @@ class OfficialPointWorld(nn.Module):
             self.register_parameter(f"{name}_gamma", nn.Parameter(torch.ones(1, c)))
             self.register_parameter(f"{name}_beta", nn.Parameter(torch.zeros(1, c)))
         hidden, H = cfg.head_hidden, cfg.horizon
-        self.disp_fc1, self.disp_fc2, self.disp_out = nn.Linear(c, hidden), nn.Linear(hidden, hidden), nn.Linear(hidden, 3 * H)
-        self.logvar_fc1, self.logvar_fc2, self.logvar_out = nn.Linear(c, hidden), nn.Linear(hidden, hidden), nn.Linear(hidden, H)  # fmt: skip
+        self.disp_fc1, self.disp_fc2, self.disp_out = (
+            nn.Linear(c, hidden),
+            nn.Linear(hidden, hidden),
+            nn.Linear(hidden, 3 * H),
+        )
+        self.logvar_fc1, self.logvar_fc2 = nn.Linear(c, hidden), nn.Linear(hidden, hidden)
+        self.logvar_out = nn.Linear(hidden, H)
 
     # ------------------------------------------------------------------------------------------
     def domain_index(self, domain: str) -> int:
@@ -123,7 +133,9 @@ class OfficialPointWorld(nn.Module):
         image, has = point_image_features(x.scene_coord0, tokens, x.depth, x.intrinsic, x.extrinsic,
                                           self.cfg.vit_patch_size, self.cfg.depth_threshold)  # fmt: skip
         image_feat = self.image_proj(image) * x.scene_exists[:, None]
-        out = self.scene_fuse(torch.cat([self.image_norm(image_feat), self.scene_raw_norm(self.scene_raw_proj(raw))], 1))
+        out = self.scene_fuse(
+            torch.cat([self.image_norm(image_feat), self.scene_raw_norm(self.scene_raw_proj(raw))], 1)
+        )
         if capture is not None:
             v, h, w, _ = tokens.shape
             layers = tokens.view(v, h * w, len(self.cfg.vit_layers), -1).permute(2, 0, 1, 3)  # (L, V, h w, D)
@@ -141,13 +153,21 @@ class OfficialPointWorld(nn.Module):
 
     def run_backbone(self, coord: torch.Tensor, feat: torch.Tensor, capture: dict | None) -> torch.Tensor:
         """(M, 3) coordinates and (M, C) tokens of one clip -> (M, C) backbone features."""
-        level = official_level(grid_coordinates(coord, self.cfg.grid_size), coord.new_zeros(coord.shape[0], dtype=torch.long), 1)
+        level = official_level(
+            grid_coordinates(coord, self.cfg.grid_size), coord.new_zeros(coord.shape[0], dtype=torch.long), 1
+        )
         feat = F.gelu(self.stem_norm(self.stem_linear(feat)))
         if capture is None:
             return self.backbone(feat, level)
         capture.update(ptv3_in_coord=coord, ptv3_embedding_out=feat, ptv3_enc0_level=level)
-        hooks = [self._capture_hook(capture, f"ptv3_enc{s}_out", blocks[-1]) for s, blocks in enumerate(self.backbone.enc_blocks)]
-        hooks += [self._capture_hook(capture, f"ptv3_dec{s}_out", blocks[-1]) for s, blocks in enumerate(self.backbone.dec_blocks)]
+        hooks = [
+            self._capture_hook(capture, f"ptv3_enc{s}_out", blocks[-1])
+            for s, blocks in enumerate(self.backbone.enc_blocks)
+        ]
+        hooks += [
+            self._capture_hook(capture, f"ptv3_dec{s}_out", blocks[-1])
+            for s, blocks in enumerate(self.backbone.dec_blocks)
+        ]
         hooks += [p.register_forward_hook(lambda m, a, out, s=s: capture.__setitem__(f"ptv3_enc{s}_level", out[1]))
                   for s, p in enumerate(self.backbone.enc_pool, start=1)]  # fmt: skip
         try:
