@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pointworld.model.sparse_conv import SubMConv3d, _SubMConvFunction, build_neighbours
+from pointworld.model.sparse_conv import SubMConv3d, _SubMConvFunction, _SubMConvTableFunction, build_neighbours
 
 
 def dense_weight(conv: SubMConv3d) -> torch.Tensor:
@@ -87,17 +87,19 @@ def _conv_inputs(shared: bool, dtype=torch.float64):
     return x, build_neighbours(grid, batch)
 
 
+@pytest.mark.parametrize("fn", [_SubMConvFunction, _SubMConvTableFunction], ids=["pairs", "table"])
 @pytest.mark.parametrize("shared", [False, True])
-def test_hand_written_backward_passes_gradcheck_in_float64(shared):
+def test_hand_written_backward_passes_gradcheck_in_float64(shared, fn):
     x, nbr = _conv_inputs(shared)
     assert nbr.one_point_per_voxel != shared
     conv = SubMConv3d(3, 2).double()
-    torch.autograd.gradcheck(lambda x, w, b: _SubMConvFunction.apply(x, w, b, nbr, torch.float64),
+    torch.autograd.gradcheck(lambda x, w, b: fn.apply(x, w, b, nbr, torch.float64),
                              (x, conv.weight, conv.bias), eps=1e-6, atol=1e-7)  # fmt: skip
 
 
+@pytest.mark.parametrize("fn", [_SubMConvFunction, _SubMConvTableFunction], ids=["pairs", "table"])
 @pytest.mark.parametrize("shared", [False, True])
-def test_fused_conv_equals_the_per_offset_reference(shared):
+def test_fused_conv_equals_the_per_offset_reference(shared, fn):
     # The reference: voxel means, one gather/GEMM/index_add per offset (the pairs property), plain autograd.
     x, nbr = _conv_inputs(shared, torch.float32)
     conv = SubMConv3d(3, 4)
@@ -108,7 +110,7 @@ def test_fused_conv_equals_the_per_offset_reference(shared):
     ref = ref[nbr.point_voxel] + x @ conv.weight[13] + conv.bias
     gy = torch.randn_like(ref)
     g_ref = torch.autograd.grad(ref, (x, conv.weight, conv.bias), gy)
-    out = conv(x, nbr)
+    out = fn.apply(x, conv.weight, conv.bias, nbr, torch.float32)
     g_out = torch.autograd.grad(out, (x, conv.weight, conv.bias), gy)
     torch.testing.assert_close(out, ref)
     for a, b in zip(g_out, g_ref):

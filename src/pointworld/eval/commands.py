@@ -109,6 +109,12 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--gripper-radius: must be a positive distance in metres, got {args.gripper_radius}")
     if args.window is not None and args.window < 1:
         raise ValueError(f"--window: must be at least 1, got {args.window}")
+    from pointworld.model.official.convert import is_converted_checkpoint
+
+    if args.checkpoint and is_converted_checkpoint(args.checkpoint):  # a converted release checkpoint (issue 12)
+        from pointworld.model.official.evaluate import run_release_eval
+
+        return run_release_eval(args)
     cfg = EvalConfig(move_threshold=args.move_threshold, gripper_follow_radius=args.gripper_radius,
                      batch_size=args.batch_size)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))

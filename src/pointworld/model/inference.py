@@ -14,7 +14,6 @@ import dataclasses
 import json
 import os
 from collections.abc import Sequence
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +26,8 @@ from pointworld.config import config_from_dict as dataclass_from_dict
 from pointworld.data.collate import collate_clips
 from pointworld.errors import CorruptFileError, reading
 from pointworld.model.pointworld import PointWorldModel
-from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, tensor_digest
+from pointworld.model.precision import autocast, resolve_precision
+from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, save_deterministic, tensor_digest
 from pointworld.types import FlowClip, PackedBatch, RobotFlows, SceneState
 
 WEIGHTS_FILE = "model.safetensors"
@@ -45,15 +45,14 @@ def config_from_dict(data: dict[str, Any]) -> ModelConfig:
 
 
 def save_model(model: PointWorldModel, path: str | os.PathLike) -> Path:
-    """Write model.safetensors + config.json into the folder `path` (atomically, file by file)."""
-    from safetensors.torch import save
-
+    """Write model.safetensors + config.json into the folder `path` (atomically, file by file); the same
+    model gives the same bytes."""
     folder = Path(path)
     folder.mkdir(parents=True, exist_ok=True)
     cfg_json = json.dumps(config_to_dict(model.cfg), indent=2)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     meta = {"model_config": cfg_json, DIGEST_KEY: tensor_digest(state)}  # the digest: see model.tensor_digest
-    atomic_write_bytes(folder / WEIGHTS_FILE, save(state, metadata=meta))
+    atomic_write_bytes(folder / WEIGHTS_FILE, save_deterministic(state, meta))
     atomic_write_text(folder / CONFIG_FILE, cfg_json + "\n")
     return folder
 
@@ -140,19 +139,24 @@ class WorldModel:
     """A trained PointWorld model ready to roll out scenes (eval mode, no gradients)."""
 
     def __init__(self, model: PointWorldModel, device: str | torch.device | None = None, bf16: bool = False,
-                 max_batch: int = 16) -> None:  # fmt: skip
+                 max_batch: int = 16, precision: str | None = None) -> None:  # fmt: skip
+        """precision: 'fp32', 'bf16' (autocast; a CPU needs AMX or AVX-512 BF16, else ValueError) or 'auto'
+        (bf16 where the device runs it natively); None keeps the older `bf16` flag's meaning (bf16 on CUDA
+        only). max_batch: candidates per forward in predict()."""
         self.device = pick_device(device)
         self.model = model.to(self.device).eval()
-        # bf16 autocast only where it pays (GPU); on CPU it is slower and less exact.
-        self.bf16 = bool(bf16) and self.device.type == "cuda"
+        if precision is None:
+            precision = "bf16" if bf16 and self.device.type == "cuda" else "fp32"
+        self.precision = resolve_precision(precision, self.device)
+        self.bf16 = self.precision == "bf16"
         if max_batch < 1:
             raise ValueError(f"max_batch: expected >= 1, got {max_batch}")
         self.max_batch = max_batch
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
-                        bf16: bool = False) -> WorldModel:  # fmt: skip
-        return cls(load_model(path), device=device, bf16=bf16)
+    def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None, bf16: bool = False,
+                        precision: str | None = None, max_batch: int = 16) -> WorldModel:  # fmt: skip
+        return cls(load_model(path), device=device, bf16=bf16, precision=precision, max_batch=max_batch)
 
     def save(self, path: str | os.PathLike) -> Path:
         return save_model(self.model, path)
@@ -168,8 +172,7 @@ class WorldModel:
     def predict_batch(self, batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Forward a packed batch: positions (H, sum N, 3) and log_variance (H, sum N), float32."""
         batch = batch.to(self.device)
-        autocast = torch.autocast("cuda", dtype=torch.bfloat16) if self.bf16 else nullcontext()
-        with torch.inference_mode(), autocast:
+        with torch.inference_mode(), autocast(self.precision, self.device):
             positions, log_variance = self.model(batch)
         return positions.float(), log_variance.float()
 
@@ -203,8 +206,7 @@ class WorldModel:
         out_pos, out_var = [], []
         for start in range(0, len(flows), self.max_batch):
             group = flows[start : start + self.max_batch]
-            clips = [FlowClip(scene=scene, robot=f, domain="real") for f in group]
-            positions, log_variance = self.predict_batch(collate_clips(clips))
+            positions, log_variance = self.predict_batch(pack_candidates(scene, group))
             k = len(group)
             out_pos.append(positions.view(self.horizon, k, n, 3).transpose(0, 1).cpu())  # (k, H, N, 3)
             out_var.append(log_variance.view(self.horizon, k, n).transpose(0, 1).cpu())  # (k, H, N)
@@ -213,3 +215,41 @@ class WorldModel:
         if single:
             return positions[0], log_variance[0]
         return positions, log_variance
+
+
+def pack_candidates(scene: SceneState, flows: Sequence[RobotFlows]) -> PackedBatch:
+    """One scene under K robot motions as a packed batch of K clips (what collate_clips would give).
+
+    The robot arrays of all candidates are stacked once into (T, K R, 3) and the scene's arrays tiled
+    K times, with no per-candidate FlowClip or concatenation. Candidates with different robot point
+    counts take collate_clips' general path.
+    """
+    if len({f.positions.shape[1] for f in flows}) != 1:
+        return collate_clips([FlowClip(scene=scene, robot=f, domain="real") for f in flows])
+    K, R = len(flows), flows[0].positions.shape[1]
+    T = flows[0].num_frames
+
+    def robot(name: str) -> torch.Tensor:  # (T, K R, ...) from K (T, R, ...) arrays
+        stacked = np.stack([getattr(f, name) for f in flows], axis=1)  # (T, K, R, ...)
+        return torch.from_numpy(stacked.reshape(T, K * R, *stacked.shape[3:])).float()
+
+    # each robot point carries its own gripper's openness (as collate_clips does)
+    openness = np.stack([np.take_along_axis(f.gripper_openness, f.gripper_index[None, :], axis=1) for f in flows], 1)
+
+    def tiled(a: np.ndarray, dtype: torch.dtype) -> torch.Tensor:  # (N, ...) -> (K N, ...)
+        t = torch.from_numpy(np.ascontiguousarray(a)).to(dtype)
+        return t.repeat(K, *([1] * (t.ndim - 1)))
+
+    n = scene.num_points
+    return PackedBatch(
+        scene_points=tiled(scene.points, torch.float32), scene_colors=tiled(scene.colors, torch.float32),
+        scene_normals=tiled(scene.normals, torch.float32), scene_depth_valid=tiled(scene.depth_valid, torch.bool),
+        scene_offsets=torch.arange(K + 1, dtype=torch.int64) * n,
+        robot_positions=robot("positions"), robot_normals=robot("normals"),
+        robot_openness=torch.from_numpy(openness.reshape(T, K * R)).float(),
+        robot_offsets=torch.arange(K + 1, dtype=torch.int64) * R,
+        gripper_openness=torch.from_numpy(np.stack([f.gripper_openness.mean(axis=1) for f in flows])).float(),
+        is_sim=torch.zeros(K, dtype=torch.bool),
+        scene_features=None if scene.features is None else tiled(scene.features, torch.float32),
+        clip_ids=("candidate",) * K,
+    )  # fmt: skip

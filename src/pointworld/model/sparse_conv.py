@@ -77,6 +77,26 @@ class VoxelNeighbours:
     def one_point_per_voxel(self) -> bool:
         return self.num_voxels == int(self.point_voxel.shape[0])
 
+    _table: torch.Tensor | None = None
+
+    @property
+    def num_rows(self) -> int:
+        return int(self.point_voxel.shape[0]) if self.one_point_per_voxel else self.num_voxels
+
+    def table(self) -> torch.Tensor:
+        """(R, 27) int64 neighbour table: [r, k] is the row at offset k from row r, or R (a zero row) where
+        that neighbour is empty. The centre column is the row itself when rows are points (the centre
+        term then rides in the same GEMM), else R (the centre term is taken per point). Built once."""
+        if self._table is None:
+            r = self.num_rows
+            table = torch.full((r, 27), r, dtype=torch.int64, device=self.src.device)
+            sizes = torch.tensor([self.bounds[k + 1] - self.bounds[k] for k in range(27)], device=self.src.device)
+            table[self.dst, torch.repeat_interleave(torch.arange(27, device=self.src.device), sizes)] = self.src
+            if self.one_point_per_voxel:
+                table[:, CENTRE] = torch.arange(r, device=self.src.device)
+            self._table = table
+        return self._table
+
     @property
     def pairs(self) -> tuple[tuple[int, torch.Tensor, torch.Tensor], ...]:
         """(k, dst, src) VOXEL indices per non-centre offset with pairs: voxel src = voxel dst + OFFSETS[k]."""
@@ -194,6 +214,86 @@ class _SubMConvFunction(torch.autograd.Function):
         return grad_x.to(feat_dtype), grad_w.to(weight_dtype), grad_b, None, None
 
 
+class _SubMConvTableFunction(torch.autograd.Function):
+    """The same convolution as one dense GEMM per row chunk over the neighbour table (im2col).
+
+    The gathered (rows, 27 C_in) block holds zeros for empty neighbours, so it does ~3x the pair path's
+    multiply-adds, but in one large GEMM and with no scatter in either direction: grad_input is the
+    transposed convolution, a gather of the output gradients through the same table (offset 26 - k is
+    -k) times the offset-flipped, transposed weight. It wins where channels are narrow (memory-bound GEMMs).
+    """
+
+    @staticmethod
+    def forward(ctx, feat, weight, bias, nbr: VoxelNeighbours, compute_dtype):  # noqa: ANN001
+        acc_dtype = torch.promote_types(feat.dtype, torch.float32)
+        x = feat.to(compute_dtype)
+        w = weight.to(compute_dtype)
+        rows = x if nbr.one_point_per_voxel else _voxel_mean(x, nbr)  # (R, C_in)
+        out_rows = _table_conv(rows, nbr.table(), w.reshape(-1, w.shape[2])).to(acc_dtype)  # (R, C_out)
+        if nbr.one_point_per_voxel:
+            out = out_rows
+        else:
+            out = torch.mm(x, w[CENTRE]).to(acc_dtype) + out_rows.index_select(0, nbr.point_voxel)
+        if bias is not None:
+            out += bias.to(acc_dtype)
+        ctx.save_for_backward(x, w, rows)
+        ctx.nbr = nbr
+        ctx.has_bias = bias is not None
+        ctx.dtypes = (feat.dtype, weight.dtype)
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out):  # noqa: ANN001
+        x, w, rows = ctx.saved_tensors
+        nbr: VoxelNeighbours = ctx.nbr
+        feat_dtype, weight_dtype = ctx.dtypes
+        g = grad_out.to(x.dtype)  # (N, C_out)
+        table = nbr.table()
+        c_in, c_out = w.shape[1], w.shape[2]
+        g_rows = g if nbr.one_point_per_voxel else _voxel_sum(g, nbr)  # (R, C_out)
+        grad_w = torch.zeros(27 * c_in, c_out, dtype=torch.promote_types(weight_dtype, torch.float32), device=w.device)
+        rows_pad = _zero_row(rows)
+        for lo, hi in _row_chunks(table.shape[0], 27 * max(c_in, c_out)):
+            cols = rows_pad.index_select(0, table[lo:hi].reshape(-1)).view(hi - lo, 27 * c_in)
+            grad_w += torch.mm(cols.t(), g_rows[lo:hi]).to(grad_w.dtype)
+        grad_w = grad_w.view(27, c_in, c_out)
+        # the transposed conv: row u gets g[v] W_k^T from every v with table[v, k] = u, i.e. v = table[u, 26 - k];
+        # so gather through the same table with row block j of the weight holding W[26 - j]^T: (27 C_out, C_in)
+        w_t = w.flip(0).transpose(1, 2).reshape(27 * c_out, c_in)
+        grad_rows = _table_conv(g_rows, table, w_t).to(torch.promote_types(feat_dtype, torch.float32))
+        if nbr.one_point_per_voxel:
+            grad_x = grad_rows
+        else:
+            grad_w[CENTRE] += torch.mm(x.t(), g).to(grad_w.dtype)
+            grad_x = torch.mm(g, w[CENTRE].t()).to(grad_rows.dtype)
+            grad_x += (grad_rows / nbr.voxel_count.to(grad_rows.dtype)).index_select(0, nbr.point_voxel)
+        grad_b = grad_out.sum(0) if ctx.has_bias else None
+        return grad_x.to(feat_dtype), grad_w.to(weight_dtype), grad_b, None, None
+
+
+def _zero_row(rows: torch.Tensor) -> torch.Tensor:
+    """(R, C) -> (R + 1, C) with a zero last row (what the table's empty slots point at)."""
+    return torch.cat([rows, rows.new_zeros(1, rows.shape[1])])
+
+
+def _row_chunks(num_rows: int, row_width: int, max_elements: int = 1 << 23) -> list[tuple[int, int]]:
+    """Row ranges whose gathered (rows, row_width) blocks stay under max_elements (bounded memory)."""
+    step = max(1, max_elements // max(row_width, 1))
+    return [(lo, min(lo + step, num_rows)) for lo in range(0, num_rows, step)] or [(0, 0)]
+
+
+def _table_conv(rows: torch.Tensor, table: torch.Tensor, w_flat: torch.Tensor) -> torch.Tensor:
+    """(R, C_in) rows, (R, 27) table, (27 C_in, C_out) -> (R, C_out) = sum_k rows[table[:, k]] @ W_k."""
+    rows_pad = _zero_row(rows)
+    out = rows.new_empty(table.shape[0], w_flat.shape[1])
+    c = rows.shape[1]
+    for lo, hi in _row_chunks(table.shape[0], 27 * c):
+        cols = rows_pad.index_select(0, table[lo:hi].reshape(-1)).view(hi - lo, 27 * c)  # (rows, 27 C_in)
+        torch.mm(cols, w_flat, out=out[lo:hi])
+    return out
+
+
 def _voxel_mean(x: torch.Tensor, nbr: VoxelNeighbours) -> torch.Tensor:
     """(N, C) point rows -> (M, C) mean of each voxel's points."""
     acc = torch.promote_types(x.dtype, torch.float32)  # bf16 rows are summed in float32
@@ -233,4 +333,21 @@ class SubMConv3d(nn.Module):
 
     def forward(self, feat: torch.Tensor, nbr: VoxelNeighbours) -> torch.Tensor:
         """feat: (N, C_in) -> (N, C_out), float32 (or float64 for float64 input) also under autocast."""
-        return _SubMConvFunction.apply(feat, self.weight, self.bias, nbr, _compute_dtype(feat))
+        dtype = _compute_dtype(feat)
+        table = _use_table(self.in_channels, self.out_channels, nbr, dtype)
+        fn = _SubMConvTableFunction if table else _SubMConvFunction
+        return fn.apply(feat, self.weight, self.bias, nbr, dtype)
+
+
+TABLE_MAX_CHANNELS = 128
+"""Widest float32 conv (max of C_in, C_out) that takes the table path on a level with shared voxels."""
+
+
+def _use_table(c_in: int, c_out: int, nbr: VoxelNeighbours, dtype: torch.dtype) -> bool:
+    """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py): bf16 GEMMs
+    (AMX) gain more from one large GEMM than they lose to the table's ~3x multiply-adds, at every width; in
+    float32 the pair path wins on clouds with one point per voxel (forward and backward), the table path on
+    narrow convs over levels where many points share voxels (PointWorld's full-resolution level)."""
+    if dtype in (torch.bfloat16, torch.float16):
+        return True
+    return not nbr.one_point_per_voxel and max(c_in, c_out) <= TABLE_MAX_CHANNELS

@@ -86,6 +86,11 @@ def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> 
     with reading(file, "safetensors checkpoint"):
         with safe_open(str(file), framework="pt") as f:
             header = f.metadata() or {}
+    if "official_config" in header:  # a converted release checkpoint (pointworld convert official, issue 12)
+        from pointworld.model.official.convert import load_converted
+
+        official = load_converted(file, device)
+        return official, {"model": {"name": "official", "config": dataclasses.asdict(official.cfg)}, "step": None}
     if "pointworld" not in header and "model_config" in header:
         from pointworld.model.inference import load_model
 
