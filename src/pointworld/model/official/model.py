@@ -184,6 +184,11 @@ class OfficialPointWorld(nn.Module):
 
     def forward(self, x: OfficialInputs, capture: dict | None = None) -> dict[str, torch.Tensor]:
         """capture: a dict to receive the intermediate tensors (names as in the fixture's mid/ group)."""
+        if not isinstance(x, OfficialInputs):
+            raise ValueError(
+                f"inputs: the released model takes OfficialInputs (points, features and camera images of one clip), "
+                f"got {type(x).__name__}; evaluate it with `pointworld eval --checkpoint CONVERTED --data SHARDS`"
+            )
         validate_inputs(x, self.cfg)
         d = self.domain_index(x.domain)
         T, R = x.robot_flows.shape[:2]
