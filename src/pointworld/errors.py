@@ -17,6 +17,7 @@ import os
 import struct
 import tarfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 
 
@@ -39,6 +40,7 @@ def _decode_errors() -> tuple[type[BaseException], ...]:
         UnicodeDecodeError,
         tarfile.TarError,
         zipfile.BadZipFile,
+        zlib.error,
         struct.error,
         EOFError,
         KeyError,  # a missing member, tensor or metadata key
@@ -58,7 +60,7 @@ def undecodable_errors() -> tuple[type[BaseException], ...]:
     """The decode failures that only bad bytes cause (no KeyError / TypeError, which are also bugs):
     what the CLI reports as a damaged file even when a reader forgot to wrap them."""
     kinds: list[type[BaseException]] = [json.JSONDecodeError, UnicodeDecodeError, tarfile.TarError,
-                                        zipfile.BadZipFile]
+                                        zipfile.BadZipFile, zlib.error]
     with contextlib.suppress(ImportError):
         from safetensors import SafetensorError
 

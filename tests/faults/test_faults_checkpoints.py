@@ -131,3 +131,13 @@ def test_resume_with_every_checkpoint_damaged_stops_and_changes_nothing(world, t
     assert main(_train_argv(world / "data", run)) == 1
     damage.assert_one_line_error(capsys.readouterr().err, "train", run / "checkpoints", "every checkpoint is damaged")
     assert damage.snapshot(run) == before
+
+
+def test_save_model_gives_the_same_bytes_every_time(world, tmp_path):
+    """Two metadata keys (config and digest): safetensors alone would order them at random per call."""
+    from pointworld.model.inference import load_model, save_model
+
+    model = load_model(world / "pw")
+    outs = {save_model(model, tmp_path / f"s{i}").joinpath("model.safetensors").read_bytes() for i in range(8)}
+    assert len(outs) == 1
+    assert outs == {(world / "pw" / "model.safetensors").read_bytes()}

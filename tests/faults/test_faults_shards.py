@@ -17,7 +17,7 @@ import pytest
 
 from pointworld.cli import main
 from pointworld.data.dataset import ShardDataset
-from pointworld.data.shards import MANIFEST_NAME, ShardWriter, read_shards, scan_shard
+from pointworld.data.shards import MANIFEST_NAME, ShardWriter, read_shard, read_shards, scan_shard
 from pointworld.errors import CorruptFileError
 from tests.conftest import random_raw_clip
 from tests.faults import damage
@@ -25,9 +25,9 @@ from tests.faults import damage
 SHARD0, SHARD1 = "shard-000000.tar", "shard-000001.tar"
 
 
-def _write(folder, prefix_id, points, seed):
+def _write(folder, prefix_id, points, seed, compact=False):
     rng = np.random.default_rng(seed)
-    with ShardWriter(folder, max_clips_per_shard=2) as writer:
+    with ShardWriter(folder, max_clips_per_shard=2, compact=compact) as writer:
         for i in range(3):
             writer.write(random_raw_clip(rng, f"{prefix_id}{i}", frames=4, points=points, size=(8, 6)))
 
@@ -179,3 +179,19 @@ def test_a_real_process_prints_one_line_and_debug_shows_the_traceback(folder, ca
     assert err.strip().splitlines()[-1] == plain.stderr.strip()
     assert main(["data", "info", str(folder), "--debug"]) == 1  # also accepted after the command
     assert "Traceback" in capsys.readouterr().err
+
+
+def test_compact_records_are_checked_on_their_stored_bytes(tmp_path, capsys):
+    """`sim generate` writes compact records (data.flow_codec): the digest covers the stored bytes, and
+    without a digest the codec's own checks still name the file."""
+    folder = tmp_path / "compact"
+    _write(folder, "clip", 37, 1, compact=True)
+    spans = scan_shard(folder / SHARD0)
+    offset, size = spans["clip0"]["head_scene_flows.npy.z"]
+    damage.flip_byte(folder / SHARD0, offset + size // 2)
+    before = damage.snapshot(folder)
+    assert main(["eval", "--data", str(folder), "--baselines", "zero_motion"]) == 1
+    damage.assert_one_line_error(capsys.readouterr().err, "eval", folder / SHARD0, "record checksum mismatch")
+    assert damage.snapshot(folder) == before
+    with pytest.raises(CorruptFileError, match=r"shard-000000\.tar: clip clip0: .*damaged compact member"):
+        list(read_shard(folder / SHARD0))  # no digests: a shard read without its manifest

@@ -80,8 +80,12 @@ def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.devi
         return None
     meta_path = Path(args.filter_cache) / "filter.json"
     if meta_path.is_file():
-        cached = json.loads(meta_path.read_text())
-        wanted = str(resolve_checkpoint(args.expert_checkpoint)) if args.expert_checkpoint else cached["expert"]
+        from pointworld.errors import reading
+
+        with reading(meta_path, "filter cache JSON (delete the cache folder to rebuild it)"):
+            cached = json.loads(meta_path.read_text(encoding="utf-8"))
+            expert = cached["expert"]
+        wanted = str(resolve_checkpoint(args.expert_checkpoint)) if args.expert_checkpoint else expert
         if cached.get("expert") == wanted and cached.get("voxel_size") == cfg.expert_voxel_size:
             return ExpertFilter(args.filter_cache)  # reuse the masks across models
     if not args.expert_checkpoint:

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from pointworld.atomic import atomic_write_bytes, atomic_write_text
+from pointworld.errors import CorruptFileError, reading
 from pointworld.types import FlowClip
 
 FORMAT = "pointworld-expert-filter-v1"
@@ -84,17 +85,21 @@ class ExpertFilter:
         meta_path = self.cache_dir / "filter.json"
         if not meta_path.is_file():
             raise FileNotFoundError(f"filter cache: no {meta_path}; build it with an expert checkpoint first")
-        self.meta = json.loads(meta_path.read_text())
-        if self.meta.get("format") != FORMAT:
-            raise ValueError(f"filter cache {meta_path}: unknown format {self.meta.get('format')!r}")
-        self.voxel_size = float(self.meta["voxel_size"])
+        with reading(meta_path, "filter cache JSON (delete the cache folder to rebuild it)"):
+            self.meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            fmt = self.meta.get("format")
+            if fmt == FORMAT:
+                self.voxel_size = float(self.meta["voxel_size"])
+        if fmt != FORMAT:
+            raise CorruptFileError(meta_path, f"unknown filter cache format {fmt!r}, expected {FORMAT!r}")
 
     def voxels(self, clip_id: str) -> np.ndarray:
         path = self.cache_dir / f"{clip_id}.npz"
         if not path.is_file():
             raise ValueError(f"filter cache: clip {clip_id!r} has no cached mask in {self.cache_dir}")
-        with np.load(path, allow_pickle=False) as data:
-            return data["voxels"]
+        with reading(path, "filter cache mask (delete the cache folder to rebuild it)"):
+            with np.load(path, allow_pickle=False) as data:
+                return data["voxels"]
 
     def mask(self, clip: FlowClip) -> np.ndarray:
         """(H, N) bool: which point-steps of `clip` the expert trusts."""

@@ -194,23 +194,33 @@ class FeatureCache:
     def load(self, clip_id: str, encoder: SceneEncoder, view_names: list[str]) -> list[torch.Tensor] | None:
         from safetensors import safe_open
 
+        from pointworld.errors import undecodable_errors
+        from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem
+
         path = self.path(clip_id, encoder.name)
         if not path.exists():
             return None
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            if json.loads(meta.get("views", "[]")) != view_names or json.loads(meta.get("image_size", "[]")) != list(
-                encoder.image_size
-            ):
-                return None  # stale entry (other views or size): recompute
-            return [f.get_tensor(f"level{i}").float() for i in range(len(encoder.levels))]
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                meta = f.metadata() or {}
+                if json.loads(meta.get("views", "[]")) != view_names or json.loads(
+                    meta.get("image_size", "[]")
+                ) != list(encoder.image_size):
+                    return None  # stale entry (other views or size): recompute
+                maps = {f"level{i}": f.get_tensor(f"level{i}") for i in range(len(encoder.levels))}
+        except (*undecodable_errors(), KeyError):
+            return None  # a damaged entry (torn copy, other file): recompute it, the save replaces it
+        if digest_problem(maps, meta.get(DIGEST_KEY)):
+            return None  # flipped bytes in the stored maps: recompute
+        return [maps[f"level{i}"].float() for i in range(len(encoder.levels))]
 
     def save(self, clip_id: str, encoder: SceneEncoder, view_names: list[str], maps: list[torch.Tensor]) -> None:
-        from safetensors.torch import save
+        from pointworld.model.tensor_digest import DIGEST_KEY, save_deterministic, tensor_digest
 
         tensors = {f"level{i}": m.to(torch.float16).contiguous() for i, m in enumerate(maps)}
-        meta = {"views": json.dumps(view_names), "image_size": json.dumps(list(encoder.image_size))}
-        atomic_write_bytes(self.path(clip_id, encoder.name), save(tensors, metadata=meta))
+        meta = {"views": json.dumps(view_names), "image_size": json.dumps(list(encoder.image_size)),
+                DIGEST_KEY: tensor_digest(tensors)}
+        atomic_write_bytes(self.path(clip_id, encoder.name), save_deterministic(tensors, meta))
 
 
 def view_feature_maps(

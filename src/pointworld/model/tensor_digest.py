@@ -35,3 +35,25 @@ def digest_problem(tensors: dict[str, torch.Tensor], expected: str | None) -> st
     if got == expected:
         return None
     return f"tensor data checksum mismatch ({got}, stored {expected}): the weights are damaged"
+
+
+def save_deterministic(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
+    """safetensors bytes of `tensors` whose header lists the metadata keys sorted.
+
+    safetensors keeps metadata in a hash map, so with two or more keys the header order (and the file's
+    bytes) changes from call to call; re-emitting the header with sorted keys makes the same tensors and
+    metadata give the same bytes (the format: 8-byte little-endian header length, JSON header padded with
+    spaces to a multiple of 8, then the tensor data, whose offsets are relative to its start).
+    """
+    import json
+
+    from safetensors.torch import save
+
+    raw = save(tensors, metadata=metadata)
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8 : 8 + n])
+    meta = header.pop("__metadata__", None)
+    ordered = ({"__metadata__": dict(sorted(meta.items()))} if meta else {}) | header
+    text = json.dumps(ordered, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    text += b" " * (-len(text) % 8)
+    return len(text).to_bytes(8, "little") + text + raw[8 + n :]
