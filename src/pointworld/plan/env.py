@@ -242,7 +242,8 @@ class ArmEnv:
         points = np.concatenate(pts)
         if len(points) == 0:
             raise ValueError("capture: the cameras see no scene points in the workspace")
-        keep = voxel_sample_indices(points, VOXEL_SIZE)
+        # Shifted by half a voxel so the table top (z = 0, rendered at ±1e-8) sits inside one voxel layer.
+        keep = voxel_sample_indices(points + 0.5 * VOXEL_SIZE, VOXEL_SIZE)
         points = points[keep]
         obj_type, obj_id = np.concatenate(types)[keep], np.concatenate(ids)[keep]
         assignment = assign_points(points, obj_type, obj_id, m, d.xpos, d.xmat.reshape(-1, 3, 3),
@@ -264,14 +265,21 @@ class ArmEnv:
     def attachments_for(self, points: np.ndarray, tol: float = 1e-4) -> PointAssignment:
         """The factorisation of captured points (N, 3) (any subset of the last capture, in any order).
 
-        Each point is matched to the nearest point of `last_capture`; a point farther than `tol` (metres) from
-        every captured point is not a captured point, and raises ValueError."""
+        Each point is matched to the nearest point of `last_capture`, either where it was captured or where the
+        captured material point is now (so a scene tracked after execution still matches); a point farther
+        than `tol` (metres) from both is not a captured point, and raises ValueError."""
         cap = self.last_capture
         if cap is None:
             raise ValueError("points: capture() has not run, so there are no captured points to attach")
         from scipy.spatial import cKDTree
 
-        dist, idx = cKDTree(cap.points).query(np.asarray(points, dtype=np.float64))
+        points = np.asarray(points, dtype=np.float64)
+        dist, idx = cKDTree(cap.points).query(points)
+        if (dist > tol).any():
+            # Tracked points (moved since the capture): match against the captured points' current positions.
+            d2, i2 = cKDTree(self.point_positions(cap.assignment)).query(points)
+            better = d2 < dist
+            dist, idx = np.where(better, d2, dist), np.where(better, i2, idx)
         if (dist > tol).any():
             raise ValueError(f"points: {int((dist > tol).sum())} points are not from the last capture "
                              f"(nearest captured point up to {dist.max():.4f} m away)")

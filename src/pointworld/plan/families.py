@@ -39,8 +39,7 @@ from pointworld.geometry.se3 import quat_to_matrix
 from pointworld.plan.env import ArmEnv
 from pointworld.plan.task import Task, resolve_task, task_from_dict
 from pointworld.sim import objects
-from pointworld.sim.arm import ARM_PREFIX, HOME_Q, add_panda
-from pointworld.sim.cameras import add_cameras
+from pointworld.sim.arm import ARM_PREFIX, HOME_Q, add_panda, add_task_cameras
 from pointworld.sim.gripper import top_down_quat
 from pointworld.sim.objects import ObjectInfo, random_rgba
 from pointworld.sim.scene import add_table, base_spec
@@ -55,6 +54,9 @@ ARM_BASE = np.array([-0.52, 0.0, 0.0])
 SETTLE_SECONDS = 0.5
 """Simulated time the start configuration settles before the task begins."""
 MAX_ATTEMPTS = 30
+"""Configurations drawn per index before giving up on finding a feasible one."""
+OVERSHOOT = 0.01
+"""close_drawer: task-point targets lie this far (metres) past closed (the slide's stop holds the drawer at 0)."""
 
 
 @dataclass
@@ -86,7 +88,6 @@ def _top_down(pos, yaw: float) -> np.ndarray:
 
 def _spec(rng: np.random.Generator, flex_xml: str = "") -> mujoco.MjSpec:
     spec = base_spec(flex_xml)
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     add_table(spec, rng)
     return spec
 
@@ -97,6 +98,14 @@ def _push_dir(rng: np.random.Generator) -> np.ndarray:
     return np.array([math.cos(a), math.sin(a), 0.0])
 
 
+def _support(info: ObjectInfo, direction: np.ndarray) -> float:
+    """Distance from a box-like object's centre to its footprint's edge along a horizontal direction."""
+    hx, hy = max(g[0] for g in info.extra["geom_sizes"]), max(g[1] for g in info.extra["geom_sizes"])
+    yaw = info.extra["yaw_body"]
+    ex, ey = np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])
+    return float(abs(direction[:2] @ ex) * hx + abs(direction[:2] @ ey) * hy)
+
+
 def _rigid_push(rng: np.random.Generator, shape: str, name: str) -> Layout:
     spec = _spec(rng)
     xy = rng.uniform([-0.10, -0.12], [0.05, 0.12])
@@ -104,8 +113,10 @@ def _rigid_push(rng: np.random.Generator, shape: str, name: str) -> Layout:
     d = _push_dir(rng)
     dist = float(rng.uniform(0.08, 0.12))
     height = max(0.015, min(info.half_height, 0.03))
-    start = _top_down(np.r_[xy, 0.0] - (info.radius + 0.06) * d + [0, 0, height], math.atan2(d[1], d[0]))
-    goal = _top_down(np.r_[xy, 0.0] + (dist - info.radius - 0.01) * d + [0, 0, height], math.atan2(d[1], d[0]))
+    # Start 3 cm (plus the fingers' half thickness) behind the face the push direction meets.
+    reach = _support(info, -d) + 0.04
+    start = _top_down(np.r_[xy, 0.0] - reach * d + [0, 0, height], math.atan2(d[1], d[0]))
+    goal = _top_down(np.r_[xy, 0.0] + (dist - reach + 0.03) * d + [0, 0, height], math.atan2(d[1], d[0]))
     task = {"select": {"object": name},
             "target": {"transform": {"translation": (dist * d).tolist(), "rotation_rpy": [0, 0, 0],
                                      "about": "centroid"}},
@@ -128,8 +139,10 @@ def _close_drawer(rng: np.random.Generator) -> Layout:
     front = np.r_[xy + R @ np.array([info.extra["front_x"] - opening, 0.0]), info.extra["handle"][2]]
     start = _top_down(front + 0.07 * open_dir, yaw + math.pi / 2)
     goal = _top_down(front - opening * open_dir + 0.01 * open_dir, yaw + math.pi / 2)
+    # The targets lie OVERSHOOT past closed, so the task cost keeps pulling until the drawer meets its stop.
     task = {"select": {"object": "drawer"},
-            "target": {"transform": {"translation": (-opening * open_dir).tolist(), "rotation_rpy": [0, 0, 0],
+            "target": {"transform": {"translation": (-(opening + OVERSHOOT) * open_dir).tolist(),
+                                     "rotation_rpy": [0, 0, 0],
                                      "about": "centroid"}},
             "gripper": {"openness": 0.0, "pregrasp": None},
             "success": {"kind": "joint_within", "joint": "drawer_slide", "target": 0.0, "threshold": 0.01}}
@@ -150,8 +163,8 @@ def _add_swing_door(spec: mujoco.MjSpec, xy: np.ndarray, yaw: float, width: floa
     frame.add_geom(name="door_lintel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[t, width / 2 + 2 * t + 0.003, t],
                    pos=[0, 0, height + 2 * t + 0.002], rgba=shell)
     door = frame.add_body(name="door", pos=[0, width / 2, 0.004])
-    # Hinge axis -z at the +y edge: positive angles swing the free (-y) edge towards +x, away from the robot.
-    door.add_joint(name="door_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=[0, 1.6],
+    # Hinge axis +z at the +y edge: positive angles swing the free (-y) edge towards +x, away from the robot.
+    door.add_joint(name="door_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[0, 1.6],
                    damping=[float(rng.uniform(0.01, 0.04)), 0, 0], frictionloss=float(rng.uniform(0.002, 0.01)))
     door.add_geom(name="door_panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.005, width / 2, height / 2],
                   pos=[0, -width / 2, height / 2], rgba=random_rgba(rng), density=400)
@@ -185,7 +198,7 @@ def _open_door(rng: np.random.Generator) -> Layout:
     goal = _top_down(np.r_[_door_point(xy, yaw, width, angle0 + 0.6, along, 0.02), z], yaw + angle0 + 0.6)
     hinge = np.r_[np.asarray(xy) + np.array([-math.sin(yaw), math.cos(yaw)]) * width / 2, 0.0]
     task = {"select": {"object": "door"},
-            "target": {"transform": {"translation": [0, 0, 0], "rotation_rpy": [0, 0, -0.6], "about": hinge.tolist()}},
+            "target": {"transform": {"translation": [0, 0, 0], "rotation_rpy": [0, 0, 0.6], "about": hinge.tolist()}},
             "gripper": {"openness": 0.0, "pregrasp": None},
             "success": {"kind": "joint_within", "joint": "door_hinge", "target": angle0 + 0.6, "threshold": 0.15}}
     return Layout(spec, [info], start, 0.0, task, dict(start_angle=angle0), needed=[goal])
@@ -210,7 +223,7 @@ def _fold_cloth(rng: np.random.Generator) -> Layout:
     far = centre + R @ far_local
     info = ObjectInfo("cloth", "deformable", "cloth", np.r_[centre, 0.004], 0.003, half * 1.4, True,
                       dict(count=n, spacing=spacing, half_size=half))
-    start = _top_down(np.r_[corner, 0.04], yaw)
+    start = _top_down(np.r_[corner, 0.02], yaw)
     goal = _top_down(np.r_[far + 0.02 * (corner - far) / np.linalg.norm(corner - far), 0.03], yaw)
     mid = _top_down(np.r_[centre, 0.12], yaw)
     axis = R @ np.array([1.0, 1.0]) / math.sqrt(2)  # the fold line (other diagonal) direction
@@ -218,8 +231,9 @@ def _fold_cloth(rng: np.random.Generator) -> Layout:
     from scipy.spatial.transform import Rotation
 
     rpy = Rotation.from_rotvec(math.pi * np.r_[axis, 0.0]).as_euler("xyz")
-    r = 2.5 * spacing
-    lo, hi = np.r_[np.minimum(corner, corner) - r, -0.05], np.r_[np.maximum(corner, corner) + r, 0.1]
+    # Task points: the cloth near the grasped corner (z > 3 mm leaves out the table under it).
+    r = 2.0 * spacing
+    lo, hi = np.r_[corner - r, 0.003], np.r_[corner + r, 0.1]
     task = {"select": {"box": {"min": lo.tolist(), "max": hi.tolist()}},
             "target": {"transform": {"translation": [0, 0, 0.006], "rotation_rpy": rpy.tolist(),
                                      "about": np.r_[centre, 0.004].tolist()}},
@@ -315,7 +329,7 @@ def _compile(layout: Layout, rng: np.random.Generator, family: str) -> ArmEnv:
     add_panda(spec, ARM_BASE)
     if layout.grasp is not None and layout.grasp["kind"] == "child":
         _add_held_stick(spec, layout.infos[-1])
-    cams = add_cameras(spec, rng)
+    cams = add_task_cameras(spec, rng)
     model = spec.compile()
     data = mujoco.MjData(model)
     env = ArmEnv(model, data, layout.infos, cams, family, layout.facts)

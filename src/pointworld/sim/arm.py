@@ -27,8 +27,8 @@ ARM_BASE_BODY = "base"
 """Root body of the Panda MJCF."""
 KP = np.array([4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0])
 """Servo stiffness (N m / rad) of joints 1..7."""
-KV = np.array([450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0])
-"""Servo damping (N m s / rad) of joints 1..7."""
+KV = np.array([120.0, 120.0, 100.0, 100.0, 40.0, 40.0, 30.0])
+"""Servo damping (N m s / rad) of joints 1..7 (as joint damping, see add_panda)."""
 TORQUE_LIMIT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 """Torque limits (N m) of joints 1..7 (Franka datasheet)."""
 ARMATURE = 0.1
@@ -66,10 +66,13 @@ def add_panda(spec: mujoco.MjSpec, base_pos: np.ndarray, base_yaw: float = 0.0) 
     robot = assets.panda_2f85_spec()
     for body in robot.bodies:
         body.gravcomp = 1.0
-    for name in assets.PANDA_JOINTS:
+    for i, name in enumerate(assets.PANDA_JOINTS):
         joint = robot.joint(name)
         joint.armature = ARMATURE
-        joint.damping = [1.0, 0.0, 0.0]
+        # The servo's damping lives in the joint (kv = 0 in the actuator): MuJoCo integrates joint damping
+        # implicitly with every integrator, so the stiff servo is stable with the default Euler at 2 ms (which
+        # the scenes need: flex elasticity is not supported by the implicit integrators).
+        joint.damping = [float(KV[i]), 0.0, 0.0]
     frame.attach_body(robot.body(ARM_BASE_BODY), ARM_PREFIX, "")
     # The 2F-85's links touch each other by design (the four-bar linkage, the closed fingertips); those contacts
     # cost a third of the physics time and only fight the equality constraints, so they are excluded.
@@ -80,7 +83,7 @@ def add_panda(spec: mujoco.MjSpec, base_pos: np.ndarray, base_yaw: float = 0.0) 
     for i, name in enumerate(assets.PANDA_JOINTS):
         act = spec.add_actuator(name=f"{ARM_PREFIX}servo{i + 1}", target=ARM_PREFIX + name,
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_position(kp=float(KP[i]), kv=float(KV[i]))
+        act.set_to_position(kp=float(KP[i]), kv=0.0)
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-float(TORQUE_LIMIT[i]), float(TORQUE_LIMIT[i])]
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
@@ -111,3 +114,22 @@ def _below(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
             return True
         body = int(model.body_parentid[body])
     return False
+
+
+CAMERA_NAMES: tuple[str, ...] = ("left", "right", "front")
+"""Cameras of the arm scenes: beside the table on both sides and facing the robot from across the table (the
+training scenes' robot-side cameras would look at the arm's back)."""
+_CAMERA_NOMINAL = {"left": (0.05, 0.58, 0.42), "right": (0.05, -0.58, 0.42), "front": (0.62, 0.0, 0.48)}
+
+
+def add_task_cameras(spec: mujoco.MjSpec, rng: np.random.Generator) -> list[str]:
+    """Three cameras at jittered poses looking at the table centre; returns their names."""
+    from pointworld.sim.cameras import look_at_xyaxes
+
+    for name in CAMERA_NAMES:
+        pos = np.asarray(_CAMERA_NOMINAL[name]) + rng.uniform(-0.04, 0.04, 3)
+        target = np.array([0.0, 0.0, 0.03]) + rng.uniform(-0.03, 0.03, 3)
+        cam = spec.worldbody.add_camera(name=name, pos=pos.tolist(), fovy=float(rng.uniform(55, 62)))
+        cam.alt.type = mujoco.mjtOrientation.mjORIENTATION_XYAXES
+        cam.alt.xyaxes = look_at_xyaxes(pos, target).tolist()
+    return list(CAMERA_NAMES)
