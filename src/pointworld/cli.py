@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pointworld.eval.commands",
     "pointworld.model.official.commands",
     "pointworld.viz.commands",
+    "pointworld.plan.commands",
 )
 
 

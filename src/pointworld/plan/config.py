@@ -79,13 +79,16 @@ class MPPIConfig:
     """Sample the gripper openness too (off: held at the task's openness, as the paper does)."""
     rotate: bool = True
     """Sample TCP rotations (off: translation-only plans, the orientation is held)."""
+    ik_stride: int = 3
+    """The IK reachability residual is computed on every n-th planned frame (and the last): it only has to
+    flag unreachable paths, and a third of the frames costs a third of the IK time."""
     seed: int = 0
     """Seed of the planner's torch.Generator."""
     weights: CostWeights = dataclasses.field(default_factory=CostWeights)
     """Cost weights (A.9.2)."""
 
     def __post_init__(self) -> None:
-        positive = ("num_knots", "num_samples", "iterations", "horizon", "window", "batch_size")
+        positive = ("num_knots", "num_samples", "iterations", "horizon", "window", "batch_size", "ik_stride")
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"mppi.{name}: must be >= 1, got {getattr(self, name)}")
@@ -124,11 +127,16 @@ PAPER = MPPIConfig()
 CPU = dataclasses.replace(PAPER, num_samples=32, iterations=8, batch_size=32)
 """Reduced CPU profile used by `plan bench` by default: 32 samples x 8 iterations (~4 % of the paper's
 dynamics calls), same horizon, knots and noise range."""
-PROFILES: dict[str, MPPIConfig] = {"paper": PAPER, "cpu": CPU}
+BENCH = dataclasses.replace(PAPER, num_samples=16, iterations=4, batch_size=16)
+"""The benchmark's profile (all families x 10 configurations x 4 dynamics x 2 modes within the hour on 2 CPU
+cores): 16 samples x 4 iterations."""
+QUICK = dataclasses.replace(PAPER, num_samples=8, iterations=2, batch_size=8)
+"""`plan bench --quick` (a smoke test of the whole loop): 8 samples x 2 iterations."""
+PROFILES: dict[str, MPPIConfig] = {"paper": PAPER, "cpu": CPU, "bench": BENCH, "quick": QUICK}
 
 
 def mppi_profile(name: str) -> MPPIConfig:
-    """The named MPPI profile ('paper' or 'cpu')."""
+    """The named MPPI profile ('paper', 'cpu', 'bench' or 'quick')."""
     if name not in PROFILES:
         raise ValueError(f"profile: expected one of {list(PROFILES)}, got {name!r}")
     return PROFILES[name]

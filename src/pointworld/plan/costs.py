@@ -21,7 +21,8 @@ from pointworld.plan.candidates import Candidates
 from pointworld.plan.config import CostWeights
 
 Reachability = Callable[[np.ndarray], np.ndarray]
-"""poses (K, L+1, 4, 4) T_world_tcp -> (K,) IK residual, metres (0 = every pose reachable)."""
+"""poses (K, F, 4, 4) T_world_tcp, frame 0 the current pose, then the planned frames (all L, or every n-th:
+MPPIConfig.ik_stride) -> (K,) IK residual, metres (0 = every pose reachable)."""
 
 TERMS: tuple[str, ...] = ("task", "task_all", "proximity", "path_length", "reachability")
 

@@ -70,7 +70,8 @@ def _count(dynamics: Dynamics) -> int:
 
 
 class _Evaluator:
-    """Runs candidates through the dynamics and the costs in batches, timing each side."""
+    """Runs candidates through the IK residual (all at once: its cost is mostly per call), the dynamics (in
+    batches of cfg.batch_size) and the costs, timing the dynamics apart from the planner's own work."""
 
     def __init__(self, scene: SceneState, dynamics: Dynamics, task: TaskPoints, cfg: MPPIConfig,
                  reachability: Reachability | None) -> None:  # fmt: skip
@@ -79,15 +80,32 @@ class _Evaluator:
         self.planner_s = 0.0
         self.evaluated = 0
 
-    def __call__(self, candidates: Candidates) -> tuple[np.ndarray, CostBreakdown]:
+    def residuals(self, candidates: Candidates) -> np.ndarray | None:
+        """(K,) IK residuals on every cfg.ik_stride-th frame after frame 0 (frame 0 is the current pose)."""
+        if self.reachability is None:
+            return None
+        poses = candidates.poses[:, :: self.cfg.ik_stride]
+        if (candidates.num_steps % self.cfg.ik_stride) != 0:
+            poses = np.concatenate([poses, candidates.poses[:, -1:]], axis=1)  # always check the last frame
+        return np.asarray(self.reachability(poses), dtype=np.float64)
+
+    def __call__(self, candidates: Candidates):
+        """Yield (slice, positions (k, L, N, 3), CostBreakdown) for consecutive batches of the candidates."""
         tic = time.perf_counter()
-        positions = self.dynamics(self.scene, candidates)  # (K, L, N, 3)
-        self.dynamics_s += time.perf_counter() - tic
-        tic = time.perf_counter()
-        costs = evaluate_costs(positions, candidates, self.task, self.cfg.weights, self.reachability)
+        residual = self.residuals(candidates)
         self.planner_s += time.perf_counter() - tic
-        self.evaluated += candidates.num_candidates
-        return positions, costs
+        for s in range(0, candidates.num_candidates, self.cfg.batch_size):
+            part = slice(s, s + self.cfg.batch_size)
+            batch = candidates.select(part)
+            tic = time.perf_counter()
+            positions = self.dynamics(self.scene, batch)  # (k, L, N, 3)
+            self.dynamics_s += time.perf_counter() - tic
+            tic = time.perf_counter()
+            reach = None if residual is None else (lambda _poses, r=residual[part]: r)
+            costs = evaluate_costs(positions, batch, self.task, self.cfg.weights, reach)
+            self.planner_s += time.perf_counter() - tic
+            self.evaluated += batch.num_candidates
+            yield part, positions, costs
 
 
 def plan_mppi(
@@ -132,44 +150,38 @@ def plan_mppi(
         tic = time.perf_counter()
         sigma = cfg.sigma(it)
         controls = u[None] + (sample_controls(u, sigma, cfg.num_samples, gen) - u[None]) * mask  # (S, n, D)
+        cands = offsets_to_candidates(basis.offsets(controls), start_pose, start_openness, cfg)
+        evaluate.planner_s += time.perf_counter() - tic
         totals, rows = [], []
-        overhead = time.perf_counter() - tic
-        for s in range(0, cfg.num_samples, cfg.batch_size):
-            tic = time.perf_counter()
-            chunk = controls[s : s + cfg.batch_size]
-            cands = offsets_to_candidates(basis.offsets(chunk), start_pose, start_openness, cfg)
-            overhead += time.perf_counter() - tic
-            positions, costs = evaluate(cands)
-            consider(chunk, positions, costs, int(np.argmin(costs.total)))
+        for part, positions, costs in evaluate(cands):
+            consider(controls[part], positions, costs, int(np.argmin(costs.total)))
             totals.append(costs.total)
             rows.append(costs.terms)
-            del positions
         tic = time.perf_counter()
         total = np.concatenate(totals)
         w = torch.as_tensor(importance_weights(total, cfg.beta))
         u = cfg.ema * torch.einsum("s,snd->nd", w, controls) + (1.0 - cfg.ema) * u
         terms = {n: np.concatenate([r[n] for r in rows]) for n in rows[0]}
-        overhead += time.perf_counter() - tic
+        evaluate.planner_s += time.perf_counter() - tic
+        best_k = int(np.argmin(total))
         log.append({
             "iteration": it,
             "sigma": sigma,
             "cost_min": float(total.min()),
             "cost_mean": float(total.mean()),
             "cost_nominal": float(total[0]),
-            "terms_min": {n: float(v.min()) for n, v in terms.items()},
-            "terms_best": {n: float(v[int(np.argmin(total))]) for n, v in terms.items()},
+            "terms_best": {n: float(v[best_k]) for n, v in terms.items()},
             "effective_samples": float(1.0 / (w**2).sum()),
             "dynamics_s": evaluate.dynamics_s - d0,
-            "planner_s": evaluate.planner_s - p0 + overhead,
+            "planner_s": evaluate.planner_s - p0,
         })  # fmt: skip
-        evaluate.planner_s += overhead
 
     # the final nominal is one more candidate (it has not been scored yet)
     tic = time.perf_counter()
     final = offsets_to_candidates(basis.offsets(u[None]), start_pose, start_openness, cfg)
     evaluate.planner_s += time.perf_counter() - tic
-    positions, costs = evaluate(final)
-    consider(u[None], positions, costs, 0)
+    for _, positions, costs in evaluate(final):
+        consider(u[None], positions, costs, 0)
     assert best is not None
     _, controls_best, predicted, cost_row = best
     plan = offsets_to_candidates(basis.offsets(controls_best[None]), start_pose, start_openness, cfg)
