@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import tarfile
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 import torch
 from fixture_data import SHARD, meta, reference, shard_array
 
+from pointworld.cli import main as cli_main
 from pointworld.data.official_shards import (
     decode_record,
     encode_record,
@@ -175,3 +177,18 @@ def test_webdataset_library_reads_an_exported_shard(tmp_path):
     flows = np.load(io.BytesIO(sample["front_scene_flows.npy"]))
     assert flows.dtype == np.float16 and flows.shape == (11, 40, 3)
     assert torch.from_numpy(np.load(io.BytesIO(sample["gripper_open.npy"]))).dtype == torch.bool
+
+
+def test_cli_data_export_official(tmp_path, capsys):
+    clips = [_our_clip(np.random.default_rng(s)) for s in range(3)]
+    with ShardWriter(tmp_path / "ours") as writer:
+        for i, clip in enumerate(clips):
+            clip.clip_id = f"ours-{i}"
+            writer.write(clip)
+    argv = ["data", "export", str(tmp_path / "ours"), str(tmp_path / "off"), "--format", "official"]
+    assert cli_main(argv + ["--max-clips-per-shard", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["shards"] == 2
+    back = [c for f in sorted((tmp_path / "off").glob("official-*.tar")) for c in read_official_shard(f)]
+    assert [c.key for c in back] == ["ours-0", "ours-1", "ours-2"]
+    assert encode_record(back[1]) == encode_record(from_raw_clip(clips[1]))
+    assert is_official_layout(tmp_path / "off")

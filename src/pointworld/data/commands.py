@@ -39,6 +39,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     verify.add_argument("--json", action="store_true", help="print one JSON object")
     verify.set_defaults(func=_verify)
 
+    export = data_sub.add_parser(
+        "export",
+        help="write a shard folder in another layout (--format official: the released PointWorld WebDataset)",
+        description="Write every clip of a shard folder in the layout of the released PointWorld data (DROID "
+        "WebDataset: float16 flows, int8 normals, JPEG images, uint16 mm depth, world->camera extrinsics), "
+        "readable by the release's loader and by `pointworld eval`. Clips must use the DROID robot.",
+    )
+    export.add_argument("dir", help="our shard folder (holds manifest.json)")
+    export.add_argument("out", help="output folder for official-NNNNNN.tar")
+    export.add_argument("--format", choices=("official",), required=True)
+    export.add_argument("--max-clips-per-shard", type=int, default=32)
+    export.add_argument("--json", action="store_true", help="print one JSON object")
+    export.set_defaults(func=_export)
+
 
 def _info(args: argparse.Namespace) -> int:
     from pointworld.data.shards import check_shard_sizes, load_manifest
@@ -74,4 +88,11 @@ def _verify(args: argparse.Namespace) -> int:
             print(f"pointworld data verify: corrupt: {exc}", file=sys.stderr)
         return 1
     emit({"dir": args.dir, "ok": True, **{k: v for k, v in summary.items() if k != "root"}}, args.json)
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from pointworld.data.official_shards import export_official
+
+    emit(export_official(args.dir, args.out, args.max_clips_per_shard), args.json)
     return 0

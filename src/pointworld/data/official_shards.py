@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from pointworld.atomic import atomic_open
+from pointworld.errors import reading
 from pointworld.types import CameraFlows, CameraIntrinsics, RawClip, RGBDView, RobotTrajectory
 
 CAMERA_FIELDS = ("scene_flows", "scene_colors", "scene_normals", "scene_visibility", "scene_depth_valid_mask",
@@ -196,8 +197,9 @@ def decode_record(key: str, fields: dict[str, bytes], where: str = "") -> Offici
 def read_official_shard(path: str | os.PathLike) -> Iterator[OfficialClip]:
     """Every record of one official .tar shard, in file order."""
     path = Path(path)
-    for key, fields in _records(path):
-        yield decode_record(key, fields, f"{path.name}:{key}")
+    with reading(path, "official WebDataset shard"):  # torn or foreign bytes: CorruptFileError naming it (issue 15)
+        for key, fields in _records(path):
+            yield decode_record(key, fields, f"{path.name}:{key}")
 
 
 def official_shard_files(root: str | os.PathLike) -> list[Path]:
@@ -370,3 +372,35 @@ def from_raw_clip(clip: RawClip) -> OfficialClip:
         gripper_pose=(np.asarray(stored["gripper_pose"], np.float32) if "gripper_pose" in stored
                       else _gripper_pose(clip.robot)),
     )  # fmt: skip
+
+
+def export_official(src: str | os.PathLike, out: str | os.PathLike, max_clips_per_shard: int = 32) -> dict:
+    """Write every clip of our shard folder `src` into `out` in the official layout (`official-NNNNNN.tar`).
+
+    Returns {'clips', 'shards'}. Clips must use the DROID robot (droid_panda_2f85); others raise ValueError.
+    """
+    from pointworld.data.shards import read_shards
+
+    if max_clips_per_shard < 1:
+        raise ValueError(f"max_clips_per_shard: must be >= 1, got {max_clips_per_shard}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    batch: list[OfficialClip] = []
+    clips = shards = 0
+
+    def flush() -> None:
+        nonlocal shards
+        write_official_shard(out / f"official-{shards:06d}.tar", batch)
+        shards += 1
+        batch.clear()
+
+    for clip in read_shards(src):
+        batch.append(from_raw_clip(clip))
+        clips += 1
+        if len(batch) == max_clips_per_shard:
+            flush()
+    if batch:
+        flush()
+    if clips == 0:
+        raise ValueError(f"data: {src} holds no clips")
+    return {"clips": clips, "shards": shards, "out": str(out)}
