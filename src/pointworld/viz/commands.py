@@ -60,6 +60,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(p)
     p.set_defaults(func=run_view_rollout)
 
+    p = vsub.add_parser("task", help="specify a task by clicking and dragging (A.9.2), save it, plan and execute")
+    p.add_argument("--family", default="push_box", help="simulated task family (pointworld.plan.families)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed of the family")
+    p.add_argument("--index", type=int, default=0, help="configuration index of the family")
+    p.add_argument("--data", type=Path, default=None,
+                   help="instead of a simulated scene: a captured clip's t = 0 cloud from this shard folder "
+                   "(selection and target only; planning needs the simulator)")  # fmt: skip
+    p.add_argument("--clip", default=None, help="with --data: clip id or manifest index")
+    p.add_argument("--task", type=Path, default=None, help="task file to open (its selection and target)")
+    p.add_argument("--out", type=Path, default=Path("task.json"), help="where 'save task' writes the task file")
+    p.add_argument("--dynamics", default="oracle", help="oracle, model, zero_motion or gripper_follow")
+    p.add_argument("--profile", default="bench", help="MPPI profile: paper, cpu, bench or quick")
+    p.add_argument("--checkpoint", type=Path, default=None, help="world model for --dynamics model")
+    p.add_argument("--plan", action="store_true", help="plan and execute the opened --task right away")
+    _common(p)
+    p.set_defaults(func=run_view_task)
+
 
 def check_outputs(args: argparse.Namespace) -> None:
     """Reject a bad --export name before any work is done."""
@@ -210,3 +227,78 @@ def run_view_rollout(args: argparse.Namespace) -> int:
         server.stop()
         raise
     return finish(server, args, range(1, horizon + 1), viewer.set_step)
+
+
+def _captured_scene(args: argparse.Namespace):
+    """(SceneState at t = 0 in world coordinates, views) of a stored clip, thinned to 1 cm voxels."""
+    import numpy as np
+
+    from pointworld.data.preprocess import fuse_cameras
+    from pointworld.geometry.voxel import voxel_sample_indices
+    from pointworld.types import SceneState
+
+    index = _open_index(args.data)
+    raw = index.read(_clip_number(index, args.clip))
+    fused = fuse_cameras(list(raw.cameras))
+    keep = voxel_sample_indices(fused.flows[0].astype(np.float64), 0.01)
+    scene = SceneState(points=fused.flows[0, keep], colors=fused.colors[keep], normals=fused.normals[keep],
+                       depth_valid=fused.depth_valid[keep])  # fmt: skip
+    return scene, [c.view for c in raw.cameras], raw.clip_id
+
+
+def run_view_task(args: argparse.Namespace) -> int:
+    import json
+
+    from pointworld.plan.config import mppi_profile
+    from pointworld.plan.runner import DYNAMICS
+    from pointworld.viz.server import start_server
+    from pointworld.viz.task_view import TaskViewer
+
+    check_outputs(args)
+    if args.dynamics not in DYNAMICS:
+        raise ValueError(f"--dynamics: expected one of {list(DYNAMICS)}, got {args.dynamics!r}")
+    cfg = mppi_profile(args.profile)
+    if args.plan and (args.task is None or args.data is not None):
+        raise ValueError("--plan: needs --task (the task to plan) and a simulated scene (no --data)")
+    task_data = None
+    if args.task is not None:
+        from pointworld.plan.task import load_task, task_to_dict
+
+        task_data = task_to_dict(load_task(args.task))
+    world_model = None
+    if args.dynamics == "model":
+        from pointworld.plan.commands import load_planning_model
+
+        world_model, _ = load_planning_model(args.checkpoint)
+    env, kwargs = None, {}
+    if args.data is not None:
+        scene, views, clip_id = _captured_scene(args)
+        base = task_data or {"name": f"{clip_id}_task", "scene": {"family": args.family, "seed": args.seed,
+                                                                  "index": args.index}}  # fmt: skip
+        kwargs = dict(scene=scene, views=views, base=base)
+    else:
+        from pointworld.plan.families import make_env
+
+        family, seed, index = args.family, args.seed, args.index
+        if task_data is not None:
+            family, seed, index = (task_data["scene"][k] for k in ("family", "seed", "index"))
+        env = make_env(family, seed, index)
+        kwargs = dict(env=env, base=task_data)
+    server = start_server(args.host, args.port, label="pointworld task")
+    try:
+        viewer = TaskViewer(server, args.out, dynamics=args.dynamics, cfg=cfg, world_model=world_model, **kwargs)
+        if task_data is not None:
+            viewer.apply_task(task_data)
+        if args.plan:
+            outcome = viewer.plan()
+            print(json.dumps(outcome.report), flush=True)
+    except BaseException:
+        server.stop()
+        if env is not None:
+            env.close()
+        raise
+    try:
+        return finish(server, args, (), None)
+    finally:
+        if env is not None:
+            env.close()
