@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from pointworld.atomic import atomic_open
-from pointworld.errors import reading
+from pointworld.errors import CorruptFileError, reading
 from pointworld.types import CameraFlows, CameraIntrinsics, RawClip, RGBDView, RobotTrajectory
 
 CAMERA_FIELDS = ("scene_flows", "scene_colors", "scene_normals", "scene_visibility", "scene_depth_valid_mask",
@@ -142,10 +142,13 @@ def _load_npy(data: bytes, where: str) -> np.ndarray:
 def _records(path: Path) -> Iterator[tuple[str, dict[str, bytes]]]:
     """(key, {field: bytes}) per record, in file order (members of a record are contiguous)."""
     key, fields = None, {}
+    size = path.stat().st_size
     with tarfile.open(path) as tar:
         for member in tar:
             if not member.isfile():
                 continue
+            if member.offset_data + member.size > size:  # tarfile reads a torn member without complaint
+                raise CorruptFileError(path, f"truncated tar (member {member.name!r} runs past the end)")
             base = member.name.rsplit("/", 1)[-1]
             if "." not in base:
                 raise ValueError(f"{path}: member {member.name!r} has no '<key>.<field>' name")
@@ -157,6 +160,12 @@ def _records(path: Path) -> Iterator[tuple[str, dict[str, bytes]]]:
             if f in fields:
                 raise ValueError(f"{path}: record {k!r} has member {f!r} twice")
             fields[f] = tar.extractfile(member).read()
+        end = tar.offset
+    with open(path, "rb") as fh:  # a tar cut at a member boundary reads as whole: its end marker is missing
+        fh.seek(end)
+        marker = fh.read(2 * tarfile.BLOCKSIZE)
+    if len(marker) < 2 * tarfile.BLOCKSIZE or marker.count(0) != len(marker):
+        raise CorruptFileError(path, f"truncated tar (no end-of-archive marker at byte {end})")
     if key is not None:
         yield key, fields
 

@@ -25,9 +25,9 @@ from typing import Any
 
 import torch
 from safetensors import safe_open
-from safetensors.torch import save
 
 from pointworld.atomic import atomic_write_bytes, atomic_write_text
+from pointworld.errors import CorruptFileError, reading
 from pointworld.model.official.config import (
     PTV3_SIZES,
     OfficialConfig,
@@ -36,6 +36,7 @@ from pointworld.model.official.config import (
     official_config,
 )
 from pointworld.model.official.model import OfficialPointWorld
+from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, save_deterministic, tensor_digest
 
 SCHEMA_VERSION = 1
 TOP_LEVEL_KEYS = {"model", "optimizer", "args", "exp_name", "wandb_id", "batch_count", "epoch_count", "sample_count",
@@ -267,7 +268,9 @@ def convert_checkpoint(path: str | os.PathLike, out_dir: str | os.PathLike) -> P
     cfg_json = json.dumps(config_to_dict(cfg), sort_keys=True)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / WEIGHTS_FILE, save(state, metadata={META_KEY: cfg_json}))
+    # The tensor digest lets the loader find flipped bytes safetensors itself does not check (issue 15).
+    meta = {META_KEY: cfg_json, DIGEST_KEY: tensor_digest(state)}
+    atomic_write_bytes(out / WEIGHTS_FILE, save_deterministic(state, meta))
     record = {"official_config": config_to_dict(cfg), "source": str(path),
               "model_contract": ckpt["model_contract"], "data_contract": ckpt["data_contract"],
               "exp_name": ckpt.get("exp_name"), "batch_count": ckpt.get("batch_count")}  # fmt: skip
@@ -280,8 +283,9 @@ def is_converted_checkpoint(path: str | os.PathLike) -> bool:
     file = Path(path) / WEIGHTS_FILE if Path(path).is_dir() else Path(path)
     if not file.is_file() or file.suffix != ".safetensors":
         return False
-    with safe_open(str(file), framework="pt") as f:
-        return META_KEY in (f.metadata() or {})
+    with reading(file, "safetensors checkpoint"):  # damaged: CorruptFileError naming the file (issue 15)
+        with safe_open(str(file), framework="pt") as f:
+            return META_KEY in (f.metadata() or {})
 
 
 def load_converted(path: str | os.PathLike, device: str | torch.device = "cpu") -> OfficialPointWorld:
@@ -289,10 +293,18 @@ def load_converted(path: str | os.PathLike, device: str | torch.device = "cpu") 
     from safetensors.torch import load_file
 
     file = Path(path) / WEIGHTS_FILE if Path(path).is_dir() else Path(path)
-    with safe_open(str(file), framework="pt") as f:
-        meta = f.metadata() or {}
-    if META_KEY not in meta:
-        raise ValueError(f"checkpoint: {file} is not a converted release checkpoint (no '{META_KEY}' metadata)")
-    model = OfficialPointWorld(config_from_dict(json.loads(meta[META_KEY])))
-    model.load_state_dict(load_file(str(file)))
+    with reading(file, "converted release checkpoint"):  # damaged: CorruptFileError naming the file (issue 15)
+        with safe_open(str(file), framework="pt") as f:
+            meta = f.metadata() or {}
+        if META_KEY not in meta:
+            raise CorruptFileError(file, f"not a converted release checkpoint (no '{META_KEY}' metadata)")
+        model = OfficialPointWorld(config_from_dict(json.loads(meta[META_KEY])))
+        state = load_file(str(file))
+    problem = digest_problem(state, meta.get(DIGEST_KEY))
+    if problem:
+        raise CorruptFileError(file, problem)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:  # missing, unexpected or mis-shaped tensors
+        raise CorruptFileError(file, f"weights do not fit its config ({str(exc).splitlines()[0][:200]})") from exc
     return model.to(device).eval()
