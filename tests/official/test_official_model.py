@@ -8,6 +8,8 @@ Everything before the backbone is the same arithmetic as the release and must ag
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from fixture_data import CHECKPOINT, clip_inputs, reference
@@ -118,3 +120,11 @@ def test_input_validation_names_the_field(model):
     x.robot_features = x.robot_features[..., :15]
     with pytest.raises(ValueError, match="robot_features"):
         model(x)
+
+
+def test_confidence_follows_the_release_formula():
+    from pointworld.model.official.model import confidence
+
+    log_var = torch.tensor([-20.0, 0.0, math.log(50.0), 10.0])
+    expected = torch.tensor([1.0, 1 - (1 - 1e-6) / (1e2 - 1e-6), 1 - (50 - 1e-6) / (1e2 - 1e-6), 0.0])
+    torch.testing.assert_close(confidence(log_var), expected, rtol=0, atol=1e-6)

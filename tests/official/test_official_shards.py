@@ -192,3 +192,19 @@ def test_cli_data_export_official(tmp_path, capsys):
     assert [c.key for c in back] == ["ours-0", "ours-1", "ours-2"]
     assert encode_record(back[1]) == encode_record(from_raw_clip(clips[1]))
     assert is_official_layout(tmp_path / "off")
+
+
+def test_our_dataset_reads_an_official_folder_directly(tmp_path):
+    """ShardDataset detects the layout: our preprocessing and models can train/evaluate on released shards."""
+    from pointworld.data.dataset import ShardDataset
+    from pointworld.data.official_shards import OfficialShardIndex
+
+    (tmp_path / "test").mkdir()
+    write_official_shard(tmp_path / "test" / "test-rank00-000000.tar", read_official_shard(SHARD))
+    index = OfficialShardIndex(tmp_path)
+    assert len(index) == 2 and index.clip_ids[0] == "FIXTURE-0000synt-2026-01-01-00h-00m-00s-100-111"
+    assert encode_record(index.read_official(1)) == _original_members()[index.locate(1)[1]]
+    ds = ShardDataset(tmp_path, shuffle=False, augment=False)
+    clips = list(ds)
+    assert len(clips) == 2 and clips[0].robot.num_frames == 11
+    assert clips[0].future_positions.shape[0] == 10 and clips[0].scene.points.shape[0] > 100

@@ -178,7 +178,10 @@ class ShardDataset(torch.utils.data.IterableDataset):
             raise ValueError(f"seed: must be >= 0, got {seed}")
         if batch_size is not None and batch_size < 1:
             raise ValueError(f"batch_size: must be >= 1 or None, got {batch_size}")
-        self.index = ShardIndex(root)
+        from pointworld.data.official_shards import OfficialShardIndex, is_official_layout
+
+        # A folder in the released PointWorld layout is read directly (issue 12), as RawClips.
+        self.index = OfficialShardIndex(root) if is_official_layout(root) else ShardIndex(root)
         self.cfg = cfg if cfg is not None else PreprocessConfig()
         self.transform = transform
         self.camera_names = camera_names

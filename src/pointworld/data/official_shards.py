@@ -227,7 +227,7 @@ def is_official_layout(root: str | os.PathLike) -> bool:
     try:
         first = official_shard_files(root)[0]
         _, fields = next(_records(first))
-    except (FileNotFoundError, StopIteration, tarfile.TarError):
+    except (OSError, ValueError, StopIteration, tarfile.TarError):
         return False
     return any(f.endswith("_initial_rgb.jpg") for f in fields) and "joint_positions.npy" in fields
 
@@ -413,3 +413,50 @@ def export_official(src: str | os.PathLike, out: str | os.PathLike, max_clips_pe
     if clips == 0:
         raise ValueError(f"data: {src} holds no clips")
     return {"clips": clips, "shards": shards, "out": str(out)}
+
+
+class OfficialShardIndex:
+    """Random access to the records of an official WDS folder as our RawClips (ShardIndex's interface).
+
+    Member offsets of every .tar under the folder are scanned once; a read seeks to one record's members.
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+        self.files = official_shard_files(self.root)
+        self._records: list[tuple[int, str, dict[str, tuple[int, int]]]] = []
+        for i, path in enumerate(self.files):
+            with tarfile.open(path) as tar:
+                spans: dict[str, dict[str, tuple[int, int]]] = {}
+                for m in tar:
+                    if m.isfile():
+                        key, name = m.name.rsplit("/", 1)[-1].split(".", 1)
+                        spans.setdefault(key, {})[name] = (m.offset_data, m.size)
+            self._records += [(i, key, fields) for key, fields in spans.items()]
+        self.clip_ids = [clip_id_of(key) for _, key, _ in self._records]
+        self.clip_domains = ["real"] * len(self._records)
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def locate(self, index: int) -> tuple[str, str]:
+        """Global index -> (shard file, release key)."""
+        if not 0 <= index < len(self._records):
+            raise IndexError(f"clip index {index} out of range [0, {len(self._records)})")
+        file, key, _ = self._records[index]
+        return str(self.files[file]), key
+
+    def read_official(self, index: int) -> OfficialClip:
+        path, key = self.locate(index)
+        fields = {}
+        with open(path, "rb") as f:
+            for name, (offset, size) in self._records[index][2].items():
+                f.seek(offset)
+                fields[name] = f.read(size)
+        return decode_record(key, fields, f"{Path(path).name}:{key}")
+
+    def read(self, index: int) -> RawClip:
+        return to_raw_clip(self.read_official(index))
+
+    def __getitem__(self, index: int) -> RawClip:
+        return self.read(index)
