@@ -9,7 +9,9 @@
 4. scores it and the zero_motion and gripper_follow baselines against the simulator's exact flows with the
    evaluation metrics (A.8: per-point, per-step ℓ2 on all / moved / static points);
 5. writes demo.png: a captured RGB view, the first predicted step, the last predicted step, the ground
-   truth at the last step and the predicted uncertainty.
+   truth at the last step and the predicted uncertainty;
+6. plans a push with the same model on a new Franka scene (MPPI, quick profile, pointworld.plan.demo_plan),
+   executes it in simulation and adds the planned vs executed outcome below the picture (--no-plan skips it).
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="cap on scene points (default: the training cap, Table 1); smaller is faster")
     p.add_argument("--max-robot-points", type=int, default=None,
                    help="robot points per step (default: the training cap, Table 1)")
+    p.add_argument("--no-plan", action="store_true",
+                   help="skip planning a push with the model and executing it with the simulated Franka")
     p.set_defaults(func=run_demo)
 
 
@@ -205,6 +209,11 @@ def run_demo(args: argparse.Namespace) -> int:
     }
     if checkpoint is None:
         result["warning"] = "no shipped checkpoint: these predictions come from an UNTRAINED model"
+    if not getattr(args, "no_plan", False):
+        from pointworld.plan.demo_plan import add_plan_to_demo  # issue 9: plan and execute with the model
+
+        result["plan"] = add_plan_to_demo(image, world_model)
+        result["timings_s"]["total"] = round(time.perf_counter() - start, 2)
     emit(result, args.json)
     return 0
 

@@ -1,0 +1,115 @@
+"""Planning speed: learned-dynamics candidates/s at K = 1, 16, 64, 256, the time of one full plan per MPPI
+profile, and the planner's own overhead (splines, IK residuals, costs, weighting) as a fraction of the
+dynamics time. Prints one JSON object (and writes it to --out when given).
+
+Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/plan.py \
+        [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] [--out FILE]
+
+The scene is a benchmark family's start capture prepared as `plan run` prepares it (near-task region,
+1.5 cm voxels). Candidates/s counts one H = 10 window per candidate (one model call covers K of them).
+One plan of --measure-profile is timed in full with the shipped model; the paper and cpu profiles are
+extrapolated from it as (samples x iterations + 1) x windows / measured candidate-windows/s at their
+batch size + the measured planner overhead per candidate, and marked "extrapolated".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pointworld.plan.commands import load_planning_model
+from pointworld.plan.config import PROFILES, mppi_profile
+from pointworld.plan.dynamics import model_dynamics
+from pointworld.plan.families import default_task, make_env
+from pointworld.plan.mppi import plan_mppi
+from pointworld.plan.runner import arm_reachability, prepare
+from pointworld.plan.splines import SplineBasis, offsets_to_candidates, sample_controls
+
+
+def _candidates(env, cfg, K: int, seed: int = 0):
+    basis = SplineBasis.for_config(cfg)
+    gen = torch.Generator().manual_seed(seed)
+    controls = sample_controls(torch.zeros(cfg.num_knots, cfg.action_dims, dtype=torch.float64), 0.3, K, gen)
+    return offsets_to_candidates(basis.offsets(controls), env.tcp_pose(), env.openness(), cfg)
+
+
+def window_rate(world_model, scene, env, cfg, K: int, repeats: int) -> dict:
+    """Candidate-windows per second of the learned dynamics with K candidates per model call."""
+    dyn = model_dynamics(world_model, batch_size=K)
+    cands = _candidates(env, cfg, K).window(0, world_model.horizon)
+    dyn(scene, cands.select(slice(0, 1)))  # warm-up
+    times = []
+    for _ in range(repeats):
+        tic = time.perf_counter()
+        dyn(scene, cands)
+        times.append(time.perf_counter() - tic)
+    best = min(times)
+    return {"K": K, "seconds_per_call": best, "candidates_per_s": K / best, "repeats": repeats}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--family", default="push_box")
+    parser.add_argument("--index", type=int, default=0)
+    parser.add_argument("--ks", type=int, nargs="+", default=[1, 16, 64, 256])
+    parser.add_argument("--measure-profile", default="bench", help="profile planned in full with the model")
+    parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    env = make_env(args.family, 0, args.index)
+    task = default_task(args.family, 0, args.index)
+    prepared = prepare(env, task)
+    world_model, checkpoint = load_planning_model(args.checkpoint)
+    cfg = mppi_profile(args.measure_profile)
+    result = {
+        "family": args.family, "index": args.index, "threads": args.threads, "checkpoint": str(checkpoint),
+        "num_scene_points": prepared.scene.num_points, "num_robot_points": 500,
+        "window": world_model.horizon,
+    }  # fmt: skip
+    rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 16 else 1) for K in args.ks]
+    result["learned_dynamics"] = rates
+
+    # one full plan with the model, IK residual included
+    dyn = model_dynamics(world_model, batch_size=cfg.batch_size)
+    tic = time.perf_counter()
+    plan = plan_mppi(prepared.scene, env.tcp_pose(), env.openness(), dyn, prepared.task, cfg, arm_reachability(env))
+    wall = time.perf_counter() - tic
+    t = plan.timings
+    result["measured_plan"] = {
+        "profile": args.measure_profile, "samples": cfg.num_samples, "iterations": cfg.iterations,
+        "wall_s": wall, "dynamics_s": t["dynamics_s"], "planner_s": t["planner_s"],
+        "planner_overhead_fraction": t["planner_s"] / t["dynamics_s"],
+        "model_calls": plan.dynamics_calls, "candidates": plan.candidates_evaluated,
+    }  # fmt: skip
+    windows = -(-cfg.horizon // world_model.horizon)
+    overhead_per_candidate = t["planner_s"] / plan.candidates_evaluated
+    by_k = {r["K"]: r["candidates_per_s"] for r in rates}
+    estimates = {}
+    for name, prof in PROFILES.items():
+        k = min(by_k, key=lambda x, b=prof.batch_size: abs(x - b))  # the measured K nearest the profile's batch
+        n = prof.num_samples * prof.iterations + 1
+        dyn_s = n * windows / by_k[k]
+        estimates[name] = {
+            "samples": prof.num_samples, "iterations": prof.iterations, "batch_size": prof.batch_size,
+            "candidates": n, "model_calls": -(-prof.num_samples // prof.batch_size) * prof.iterations * windows
+            + windows, "rate_from_K": k, "dynamics_s": dyn_s, "planner_s": n * overhead_per_candidate,
+            "plan_s": dyn_s + n * overhead_per_candidate, "extrapolated": name != args.measure_profile,
+        }  # fmt: skip
+    result["plan_time_by_profile"] = estimates
+    env.close()
+    text = json.dumps(result, indent=1, default=lambda v: float(v) if isinstance(v, np.floating) else str(v))
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
