@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from pointworld.atomic import atomic_open, atomic_write_text
+from pointworld.errors import CorruptFileError, reading
 from pointworld.types import CameraIntrinsics, check_rigid_transform
 
 FORMAT = "pointworld-episode"
@@ -167,10 +168,10 @@ def _save_npz(path: Path, **arrays: np.ndarray) -> None:
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise ValueError(f"{path}: stream file missing")
-    with np.load(path, allow_pickle=False) as z:
+    with reading(path, "episode stream file (.npz)"), np.load(path, allow_pickle=False) as z:
         missing = [k for k in keys if k not in z.files]
         if missing:
-            raise ValueError(f"{path}: missing stream(s) {missing}; present: {z.files}")
+            raise CorruptFileError(path, f"missing stream(s) {missing}; present: {z.files}")
         return {k: z[k] for k in keys}
 
 
@@ -181,22 +182,25 @@ def read_episode(folder: str | Path) -> Episode:
     if not meta_path.is_file():
         raise ValueError(f"--episode: {folder} has no episode.json (not a pointworld episode; for DROID raw "
                          "folders use pointworld.annotate.droid.read_droid_episode)")
-    meta = json.loads(meta_path.read_text())
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise ValueError(f"{meta_path}: expected format {FORMAT!r} version {VERSION}, got "
-                         f"{meta.get('format')!r} {meta.get('version')!r}")
+    with reading(meta_path, "episode.json (JSON text)"):  # damaged files: CorruptFileError naming them (issue 15)
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
+        got = (meta.get("format"), meta.get("version")) if isinstance(meta, dict) else type(meta).__name__
+        raise CorruptFileError(meta_path, f"expected format {FORMAT!r} version {VERSION}, got {got!r}")
     robot = _load_npz(folder / "robot.npz", ("timestamps", "joint_positions", "gripper_position"))
     cams = {}
-    for name, c in meta["cameras"].items():
-        z = _load_npz(folder / "cameras" / f"{name}.npz", ("timestamps", "left", "right"))
-        cams[name] = EpisodeCamera(
-            name=name, kind=c["kind"], intrinsics=CameraIntrinsics(**c["intrinsics"]), baseline=float(c["baseline"]),
-            timestamps=z["timestamps"], left=z["left"], right=z["right"],
-            T_base_cam=np.array(c["T_base_cam"]) if "T_base_cam" in c else None,
-            T_ee_cam=np.array(c["T_ee_cam"]) if "T_ee_cam" in c else None,
-        )
-    return Episode(meta["name"], meta["embodiment"], float(meta["fps"]), robot["timestamps"],
-                   robot["joint_positions"], robot["gripper_position"], cams, meta.get("metadata", {}))
+    with reading(meta_path, "episode.json (its cameras)"):
+        for name, c in meta["cameras"].items():
+            z = _load_npz(folder / "cameras" / f"{name}.npz", ("timestamps", "left", "right"))
+            cams[name] = EpisodeCamera(
+                name=name, kind=c["kind"], intrinsics=CameraIntrinsics(**c["intrinsics"]),
+                baseline=float(c["baseline"]), timestamps=z["timestamps"], left=z["left"], right=z["right"],
+                T_base_cam=np.array(c["T_base_cam"]) if "T_base_cam" in c else None,
+                T_ee_cam=np.array(c["T_ee_cam"]) if "T_ee_cam" in c else None,
+            )
+        name, embodiment, fps = meta["name"], meta["embodiment"], float(meta["fps"])
+    return Episode(name, embodiment, fps, robot["timestamps"], robot["joint_positions"], robot["gripper_position"],
+                   cams, meta.get("metadata", {}))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -293,11 +293,14 @@ def load_task(path: str | os.PathLike) -> Task:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"--task: no such file {path}")
+    from pointworld.errors import reading
+
+    with reading(path, "task file (JSON text)"):  # torn, binary or non-UTF-8: CorruptFileError (issue 15)
+        data = json.loads(path.read_text(encoding="utf-8"))
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--task: {path} is not valid JSON ({e})") from e
-    return task_from_dict(data, base_dir=path.parent)
+        return task_from_dict(data, base_dir=path.parent)
+    except ValueError as exc:  # a well-formed file with a bad field: name the file too
+        raise ValueError(f"--task {path}: {exc}") from None
 
 
 def save_task(task: Task, path: str | os.PathLike) -> Path:
