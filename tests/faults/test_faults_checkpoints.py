@@ -141,3 +141,18 @@ def test_save_model_gives_the_same_bytes_every_time(world, tmp_path):
     outs = {save_model(model, tmp_path / f"s{i}").joinpath("model.safetensors").read_bytes() for i in range(8)}
     assert len(outs) == 1
     assert outs == {(world / "pw" / "model.safetensors").read_bytes()}
+
+
+@pytest.mark.parametrize("content", [b'{"train_config": {"voxel', b"[1, 2]", b"\xff\xfe binary"])
+def test_damaged_training_record_beside_a_checkpoint_is_named(world, tmp_path, content):
+    """The viewer reads the preprocessing of the shipped format from training.json beside the weights."""
+    from pointworld.errors import CorruptFileError
+    from pointworld.viz.rollout_scene import checkpoint_preprocess
+
+    folder = tmp_path / "pw"
+    shutil.copytree(world / "pw", folder)
+    (folder / "training.json").write_bytes(b'{"train_config": {"voxel_size": 0.02}}')
+    assert checkpoint_preprocess(folder).voxel_size == pytest.approx(0.02)  # intact, it is used
+    (folder / "training.json").write_bytes(content)
+    with pytest.raises(CorruptFileError, match="training.json: not a valid training record"):
+        checkpoint_preprocess(folder)

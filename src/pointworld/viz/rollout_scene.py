@@ -74,11 +74,15 @@ def checkpoint_preprocess(path: str | Path) -> PreprocessConfig:
             meta = f.metadata() or {}
     except Exception as exc:  # safetensors raises its own error types on damaged files
         raise ValueError(f"--checkpoint: {weights} is not a readable safetensors file ({exc})") from None
-    train_config = None
+    from pointworld.errors import reading
+
+    train_config, record = None, weights.parent / "training.json"
     if "pointworld" in meta:
-        train_config = json.loads(meta["pointworld"]).get("train_config")
-    elif (weights.parent / "training.json").is_file():
-        train_config = json.loads((weights.parent / "training.json").read_text()).get("train_config")
+        with reading(weights, "training checkpoint (its metadata)"):
+            train_config = json.loads(meta["pointworld"]).get("train_config")
+    elif record.is_file():
+        with reading(record, "training record (JSON object)"):  # damaged: CorruptFileError naming it (issue 15)
+            train_config = json.loads(record.read_text(encoding="utf-8")).get("train_config")
     return run_preprocess_config(train_config)
 
 
