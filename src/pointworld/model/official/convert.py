@@ -147,7 +147,8 @@ def load_release_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint: {path} is not a readable torch.save file (not a zip archive)")
     try:
         with torch.serialization.safe_globals(ALLOWED_GLOBALS):
-            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+            # mmap: tensors stay in the file until used (a large checkpoint with its optimizer state is ~13 GB)
+            ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except pickle.UnpicklingError as exc:
         first = str(exc).strip().splitlines()
         detail = next((line for line in first if "GLOBAL" in line or "Unsupported" in line), first[-1] if first else "")
@@ -235,7 +236,8 @@ def release_config(ckpt: dict[str, Any]) -> OfficialConfig:
 
 def convert_state_dict(ckpt: dict[str, Any], cfg: OfficialConfig) -> dict[str, torch.Tensor]:
     """Our state dict for the release state dict, checked key by key and shape by shape."""
-    expected = OfficialPointWorld(cfg).state_dict()
+    with torch.device("meta"):  # shapes only: no memory for a 1B-parameter model
+        expected = OfficialPointWorld(cfg).state_dict()
     out: dict[str, torch.Tensor] = {}
     unknown = []
     for name, value in ckpt["model"].items():
@@ -251,7 +253,7 @@ def convert_state_dict(ckpt: dict[str, Any], cfg: OfficialConfig) -> dict[str, t
                 f"model.{name}: shape {tuple(ckpt['model'][name].shape)} does not fit the contract's architecture "
                 f"(expects {tuple(expected[ours].shape)} for {ours})"
             )
-        out[ours] = value.to(expected[ours].dtype)
+        out[ours] = value.to(dtype=expected[ours].dtype)
     if unknown:
         raise CheckpointError(f"model: {len(unknown)} unknown state-dict keys, e.g. {unknown[:5]}")
     missing = sorted(set(expected) - set(out))
@@ -298,13 +300,14 @@ def load_converted(path: str | os.PathLike, device: str | torch.device = "cpu") 
             meta = f.metadata() or {}
         if META_KEY not in meta:
             raise CorruptFileError(file, f"not a converted release checkpoint (no '{META_KEY}' metadata)")
-        model = OfficialPointWorld(config_from_dict(json.loads(meta[META_KEY])))
+        with torch.device("meta"):  # no random initialisation: every tensor comes from the file
+            model = OfficialPointWorld(config_from_dict(json.loads(meta[META_KEY])))
         state = load_file(str(file))
     problem = digest_problem(state, meta.get(DIGEST_KEY))
     if problem:
         raise CorruptFileError(file, problem)
     try:
-        model.load_state_dict(state)
+        model.load_state_dict(state, assign=True)  # strict: every parameter and buffer must be in the file
     except RuntimeError as exc:  # missing, unexpected or mis-shaped tensors
         raise CorruptFileError(file, f"weights do not fit its config ({str(exc).splitlines()[0][:200]})") from exc
     return model.to(device).eval()
