@@ -14,7 +14,7 @@ from pointworld.plan.mppi import importance_weights, plan_mppi, run_episode, shi
 from pointworld.plan.splines import SplineBasis
 from pointworld.types import SceneState
 
-NO_PULL = CostWeights(proximity=0.0)
+NO_PULL = CostWeights(proximity=0.0, path_length=0.002)
 
 
 def _scene(points: np.ndarray) -> SceneState:
@@ -77,6 +77,9 @@ def test_sigma_schedule_and_profiles():
     assert (PAPER.num_knots, PAPER.degree, PAPER.num_samples, PAPER.beta, PAPER.ema, PAPER.iterations,
             PAPER.horizon, PAPER.window) == (4, 3, 256, 0.05, 0.9, 20, 30, 10)  # fmt: skip
     assert mppi_profile("cpu") is CPU
+    replan = dataclasses.replace(PAPER, replan_iterations=5).for_replan()
+    assert replan.iterations == 5 and np.isclose(replan.sigma(0), PAPER.sigma(15))
+    assert np.isclose(replan.sigma(4), PAPER.sigma(19))  # the warm start continues the full plan's schedule
     with pytest.raises(ValueError, match="profile"):
         mppi_profile("gpu")
     with pytest.raises(ValueError, match="mppi.beta"):

@@ -28,12 +28,13 @@ class CostWeights:
     """Task cost: mean over task points of ½‖p − g‖² (m²) at the final step."""
     task_all: float = 0.0
     """Extra weight of the same task cost averaged over all L steps (0 = final step only, as the paper)."""
-    proximity: float = 0.1
-    """Mild end-effector proximity: min over frames of ½ d² (m²), d = TCP distance beyond `proximity_radius`
-    from the nearest task point at planning time."""
+    proximity: float = 1.0
+    """End-effector proximity: min over frames of ½ d² (m²), d = TCP distance beyond `proximity_radius` from
+    the nearest task point at planning time. Mild in effect: it vanishes once the TCP has come within the
+    radius at any frame, and only orders the samples that have not (where the task cost is flat)."""
     proximity_radius: float = 0.03
     """Distances below this (metres) cost nothing in the proximity term."""
-    path_length: float = 0.002
+    path_length: float = 0.0005
     """SE(3) path-length penalty: Σ_steps ‖Δt‖ + rotation_length·‖Δθ‖ (metres)."""
     rotation_length: float = 0.1
     """Metres of path charged per radian of TCP rotation in the path length."""
@@ -63,6 +64,9 @@ class MPPIConfig:
     """Nominal update: nominal ← ema · Σ ω_k u_k + (1 − ema) · nominal (weight of the new weighted mean)."""
     iterations: int = 20
     """Refinement iterations (A.9.1: 20)."""
+    replan_iterations: int | None = None
+    """Iterations of each warm-started replan (None = `iterations`); fewer continue the noise schedule from
+    where a full plan would be at that point (σ_max of the replan = σ(iterations − replan_iterations))."""
     horizon: int = 30
     """Planned steps of 0.1 s (A.9.1: 30), rolled out in windows of the dynamics model's H."""
     window: int = 10
@@ -92,6 +96,9 @@ class MPPIConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"mppi.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.replan_iterations is not None and not 1 <= self.replan_iterations <= self.iterations:
+            raise ValueError(f"mppi.replan_iterations: must lie in [1, iterations = {self.iterations}] or be None, "
+                             f"got {self.replan_iterations}")  # fmt: skip
         if not 1 <= self.degree <= self.num_knots:
             raise ValueError(f"mppi.degree: must lie in [1, num_knots = {self.num_knots}], got {self.degree}")
         if not 0 < self.sigma_min <= self.sigma_max:
@@ -116,6 +123,14 @@ class MPPIConfig:
             return self.sigma_max + s * (self.sigma_min - self.sigma_max)
         return self.sigma_max * (self.sigma_min / self.sigma_max) ** s
 
+    def for_replan(self) -> MPPIConfig:
+        """The config of a warm-started replan (see replan_iterations)."""
+        r = self.replan_iterations
+        if r is None or r == self.iterations:
+            return self
+        return dataclasses.replace(self, iterations=r, sigma_max=self.sigma(self.iterations - r),
+                                   replan_iterations=None)  # fmt: skip
+
     @property
     def action_dims(self) -> int:
         """Entries per control point: 3 translation + 3 rotation (+ 1 openness when planned)."""
@@ -127,9 +142,8 @@ PAPER = MPPIConfig()
 CPU = dataclasses.replace(PAPER, num_samples=32, iterations=8, batch_size=32)
 """Reduced CPU profile used by `plan bench` by default: 32 samples x 8 iterations (~4 % of the paper's
 dynamics calls), same horizon, knots and noise range."""
-BENCH = dataclasses.replace(PAPER, num_samples=16, iterations=4, batch_size=16)
-"""The benchmark's profile (all families x 10 configurations x 4 dynamics x 2 modes within the hour on 2 CPU
-cores): 16 samples x 4 iterations."""
+BENCH = dataclasses.replace(PAPER, num_samples=16, iterations=4, replan_iterations=2, batch_size=16)
+"""The benchmark's profile: 16 samples x 4 iterations, warm-started replans of 2 iterations."""
 QUICK = dataclasses.replace(PAPER, num_samples=8, iterations=2, batch_size=8)
 """`plan bench --quick` (a smoke test of the whole loop): 8 samples x 2 iterations."""
 PROFILES: dict[str, MPPIConfig] = {"paper": PAPER, "cpu": CPU, "bench": BENCH, "quick": QUICK}

@@ -244,7 +244,8 @@ def run_episode(
 
     Open loop (replan_every None or >= horizon): one plan of cfg.horizon steps, all executed. Replanning:
     execute the first `replan_every` steps, call observe(env) -> (scene, task points) for the new state, and
-    replan from the shifted nominal, until cfg.horizon steps have been executed in total. reachability(env)
+    replan from the shifted nominal (cfg.for_replan(): cfg.replan_iterations iterations), until cfg.horizon
+    steps have been executed in total. reachability(env)
     gives the IK residual callable for the env's current joints (None: no reachability term). Each plan is
     seeded cfg.seed + its index, so episodes repeat exactly.
     """
@@ -261,7 +262,8 @@ def run_episode(
         grip = env.openness() if openness is None else float(openness)
         ik = reachability(env) if reachability is not None else None
         gen = torch.Generator().manual_seed(cfg.seed + len(plans))
-        result = plan_mppi(scene, start_pose, grip, dynamics, task, cfg, ik, nominal, gen)
+        plan_cfg = cfg if not plans else cfg.for_replan()
+        result = plan_mppi(scene, start_pose, grip, dynamics, task, plan_cfg, ik, nominal, gen)
         plans.append(result)
         n = min(step, cfg.horizon - done)
         executed.append(env.execute(result.plan.poses[0, 1 : n + 1], result.plan.openness[0, 1 : n + 1]))
