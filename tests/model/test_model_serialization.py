@@ -102,3 +102,24 @@ def test_bad_coordinates_raise():
         hilbert_encode(torch.tensor([[-1, 0, 0]]), depth=2)
     with pytest.raises(ValueError, match="order"):
         encode(torch.zeros(1, 3, dtype=torch.int64), "peano")
+
+
+def test_codes_of_small_coordinates_equal_the_full_depth_algorithm():
+    # hilbert_encode skips the levels above the highest set bit (they only rotate the axes); a reference
+    # run of the loop at full depth on coordinates with zero high bits must give the same integers.
+    import pointworld.model.serialization as ser
+
+    torch.manual_seed(0)
+    for used in (1, 2, 5, 7, 11):
+        grid = torch.randint(0, 1 << used, (500, 3))
+        grid[0] = (1 << used) - 1  # the largest coordinate sets the used bits
+        fast = ser.hilbert_encode(grid, 16)
+        orig = ser._used_bits
+        try:
+            ser._used_bits = lambda g: 16  # force the full 16-level loop
+            full = ser.hilbert_encode(grid, 16)
+            full_z = ser.z_order_encode(grid, 16)
+        finally:
+            ser._used_bits = orig
+        assert torch.equal(fast, full)
+        assert torch.equal(ser.z_order_encode(grid, 16), full_z)

@@ -13,6 +13,7 @@ Attention runs through `scaled_dot_product_attention`, so GPUs use their fused k
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -84,7 +85,12 @@ class SerializedAttention(nn.Module):
         h, c = self.num_heads, self.channels
         num_patches, P = patches.gather.shape
         qkv = self.qkv(feat).index_select(0, patches.gather.view(-1))  # (Np P, 3C)
+        # CPU flash attention's bf16 backward runs 2.5-5x slower than its float32 one (its bf16 forward gains only
+        # ~20 %): under CPU autocast with gradients, attend in float32 (measured with benchmarks/ptv3.py)
+        fp32 = qkv.dtype == torch.bfloat16 and qkv.device.type == "cpu" and torch.is_grad_enabled()
+        qkv = qkv.float() if fp32 else qkv
         qkv = qkv.view(num_patches, P, 3, h, c // h).permute(2, 0, 3, 1, 4)  # (3, Np, h, P, d)
-        out = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=patches.key_mask)
+        with torch.autocast("cpu", enabled=False) if fp32 else contextlib.nullcontext():
+            out = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=patches.key_mask)
         out = out.transpose(1, 2).reshape(num_patches * P, c)  # (Np P, C)
         return self.proj(out.index_select(0, patches.scatter))

@@ -60,7 +60,12 @@ def z_order_encode(grid: torch.Tensor, depth: int = DEFAULT_DEPTH) -> torch.Tens
     """(N, 3) integer voxel coords in [0, 2^depth) -> (N,) int64 Morton codes."""
     _check_coords(grid, depth)
     g = grid.long()
-    return _interleave(g[:, 0], g[:, 1], g[:, 2], depth)
+    return _interleave(g[:, 0], g[:, 1], g[:, 2], _used_bits(grid))  # zero high bits add nothing
+
+
+def _used_bits(grid: torch.Tensor) -> int:
+    """Bits needed for the largest coordinate (at least 1); coordinates are already checked to be >= 0."""
+    return max(1, int(grid.max()).bit_length()) if grid.numel() else 1
 
 
 def z_order_decode(code: torch.Tensor, depth: int = DEFAULT_DEPTH) -> torch.Tensor:
@@ -74,6 +79,14 @@ def hilbert_encode(grid: torch.Tensor, depth: int = DEFAULT_DEPTH) -> torch.Tens
     Consecutive indices are face-adjacent voxels; every aligned 2^k-cube is one contiguous range.
     """
     _check_coords(grid, depth)
+    used = _used_bits(grid)
+    if used < depth:
+        # Levels above the highest set bit only rotate the axes: with the q bit clear everywhere, one pass of
+        # the loop below exchanges the low bits of X0 with X1, then with X2, i.e. (x, y, z) -> (z, x, y). So the
+        # depth-`depth` code equals the depth-`used` code of the rotated coordinates (tested bit for bit), at
+        # a fraction of the work: clouds span a few dozen voxels, not 2^16.
+        rotation = ([0, 1, 2], [2, 0, 1], [1, 2, 0])[(depth - used) % 3]
+        return hilbert_encode(grid[:, rotation], used)
     X = [grid[:, i].long().clone() for i in range(3)]
     # Inverse undo: walk the bits from the top, reflecting / exchanging the lower bits per axis.
     q = 1 << (depth - 1)

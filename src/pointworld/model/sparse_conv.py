@@ -344,10 +344,11 @@ TABLE_MAX_CHANNELS = 128
 
 
 def _use_table(c_in: int, c_out: int, nbr: VoxelNeighbours, dtype: torch.dtype) -> bool:
-    """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py): bf16 GEMMs
-    (AMX) gain more from one large GEMM than they lose to the table's ~3x multiply-adds, at every width; in
-    float32 the pair path wins on clouds with one point per voxel (forward and backward), the table path on
-    narrow convs over levels where many points share voxels (PointWorld's full-resolution level)."""
+    """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py): in bf16
+    inference, GEMMs on AMX gain more from one large GEMM than they lose to the table's ~3x multiply-adds, at
+    every width (not so in bf16 training, where the pair path is faster); in float32 the pair path wins on clouds
+    with one point per voxel (forward and backward), the table path on narrow convs over levels where many points
+    share voxels (PointWorld's full-resolution level)."""
     if dtype in (torch.bfloat16, torch.float16):
-        return True
+        return not torch.is_grad_enabled()
     return not nbr.one_point_per_voxel and max(c_in, c_out) <= TABLE_MAX_CHANNELS

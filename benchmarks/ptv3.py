@@ -1,0 +1,165 @@
+"""PTv3 backbone benchmark: the PTv3 default configuration, forward and forward + backward, in matmul units.
+
+    .venv/bin/python benchmarks/ptv3.py > ptv3_bench.json                 # 1k/3k/12k/50k, fp32+bf16, 1+2 threads
+    .venv/bin/python benchmarks/ptv3.py --points 1000,3000,12000 --threads 1 --repeats 5
+
+The configuration is Pointcept's PTv3 default (46.1M parameters here: encoder depths 2/2/2/6/2, channels
+32/64/128/256/512, heads 2/4/8/16/32, decoder depths 2/2/2/2 at 64/64/128/256, patch 256, drop path 0.3),
+built with pointworld.model.ptv3.PointTransformerV3 (LayerNorm, no 5^3 stem: see ptv3.py). The cloud is a
+noisy tabletop surface at one point per voxel (grid coordinates, like the 1.5 cm grid of the model).
+
+Every case runs in its own subprocess (threads are set before the first op) and times `repeats` runs after one
+warm-up; the JSON holds medians and minimums of both wall time and process CPU time (the CPU time is the
+steadier on a shared machine), each also divided by the same process's median 2048^3 float32 matmul time
+("units"), so numbers from noisy runs and other machines compare. fwd is under inference mode (eval mode, as
+for inference); fwd_bwd is training mode (order shuffling and drop path on) and includes serialization and the
+kernel maps, which a training step pays too. bf16 is CPU autocast (pointworld.model.precision); it is skipped
+with a note where the CPU lacks AMX / AVX-512 BF16.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+# The reference measurements of issue 10 (Pointcept PTv3 on CPU spconv, one thread), in matmul units.
+REFERENCE_UNITS = {"fwd_bwd": {1000: 4.7, 3000: 6.6, 12000: 16.0}}
+
+
+def ptv3_default_config():
+    from pointworld.config import ModelConfig
+
+    return ModelConfig(
+        enc_depths=(2, 2, 2, 6, 2), enc_channels=(32, 64, 128, 256, 512), enc_heads=(2, 4, 8, 16, 32),
+        enc_strides=(1, 2, 2, 2, 2), enc_patch_size=(256,) * 5, dec_depths=(2, 2, 2, 2),
+        dec_channels=(64, 64, 128, 256), dec_heads=(4, 4, 8, 16), dec_patch_size=(256,) * 4, drop_path=0.3,
+    )  # fmt: skip
+
+
+def tabletop_grid(num_points: int, seed: int = 0) -> torch.Tensor:
+    """(N, 3) int64 voxel coords of a noisy horizontal surface, about one point per voxel."""
+    rng = np.random.default_rng(seed)
+    side = np.sqrt(num_points)
+    xy = rng.uniform(0, side, (num_points, 2))
+    z = np.clip(rng.normal(side / 8, 2.0, (num_points, 1)), 0, None)
+    return torch.from_numpy(np.floor(np.concatenate([xy, z], 1))).long()
+
+
+def _clock(fn, repeats: int) -> tuple[list[float], list[float]]:
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return wall, cpu
+
+
+def matmul_seconds(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 5) -> dict[str, float]:
+    """Median wall and CPU seconds of one n^3 matmul in `dtype`."""
+    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    a @ b
+    wall, cpu = _clock(lambda: a @ b, repeats)
+    return {"wall_s": statistics.median(wall), "cpu_s": statistics.median(cpu)}
+
+
+def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
+    """One (points, mode, precision) case in this process."""
+    from pointworld.model.precision import autocast
+    from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
+
+    cfg = ptv3_default_config()
+    torch.manual_seed(0)
+    model = PointTransformerV3(cfg)
+    grid = tabletop_grid(num_points)
+    batch = torch.zeros(num_points, dtype=torch.int64)
+    feat = torch.randn(num_points, cfg.enc_channels[0])
+    model.train(mode == "fwd_bwd")
+
+    def step() -> None:
+        with autocast(precision, "cpu"):
+            level = full_resolution_level(grid, batch, 1, cfg.orders, cfg.serialization_depth)
+            if mode == "fwd":
+                with torch.inference_mode():
+                    model(feat, level)
+            else:
+                model(feat, level).float().square().mean().backward()
+
+    mm_before = matmul_seconds()
+    step()  # warm-up
+    wall, cpu = _clock(step, repeats)
+    mm_after = matmul_seconds()
+    mm_wall = statistics.median([mm_before["wall_s"], mm_after["wall_s"]])
+    mm_cpu = statistics.median([mm_before["cpu_s"], mm_after["cpu_s"]])
+    row = {
+        "points": num_points, "mode": mode, "precision": precision, "threads": torch.get_num_threads(),
+        "params": sum(p.numel() for p in model.parameters()), "repeats": repeats,
+        "wall_s_median": statistics.median(wall), "wall_s_min": min(wall),
+        "cpu_s_median": statistics.median(cpu), "cpu_s_min": min(cpu),
+        "matmul_fp32_wall_s": mm_wall, "matmul_fp32_cpu_s": mm_cpu,
+        "units_wall_median": statistics.median(wall) / mm_wall, "units_cpu_median": statistics.median(cpu) / mm_cpu,
+    }  # fmt: skip
+    ref = REFERENCE_UNITS.get(mode, {}).get(num_points)
+    if ref is not None:
+        row["reference_units"] = ref
+        row["ratio_to_reference_wall"] = row["units_wall_median"] / ref
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", default="1000,3000,12000,50000")
+    ap.add_argument("--skip-50k", action="store_true", help="drop 50000 from --points (slow on a shared machine)")
+    ap.add_argument("--modes", default="fwd,fwd_bwd")
+    ap.add_argument("--precisions", default="fp32,bf16")
+    ap.add_argument("--threads", default="1,2", help="comma list of torch thread counts")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--case", help=argparse.SUPPRESS)  # internal: points:mode:precision in a subprocess
+    args = ap.parse_args()
+    if args.repeats < 1:
+        raise SystemExit("--repeats: must be at least 1")
+    if args.case:
+        n, mode, precision = args.case.split(":")
+        torch.set_num_threads(int(args.threads))
+        print(json.dumps(run_case(int(n), mode, precision, args.repeats)))
+        return
+
+    from pointworld.model.precision import bf16_support
+
+    bf16_ok, bf16_why = bf16_support("cpu")
+    points = [int(p) for p in args.points.split(",") if p and not (args.skip_50k and int(p) == 50000)]
+    threads = [int(t) for t in args.threads.split(",") if t]
+    result: dict = {"torch": torch.__version__, "bf16": bf16_why, "cases": [], "skipped": []}
+    for t in threads:
+        torch.set_num_threads(t)
+        result[f"matmul_2048_threads{t}"] = {
+            "fp32": matmul_seconds(torch.float32), **({"bf16": matmul_seconds(torch.bfloat16)} if bf16_ok else {})
+        }
+    for precision in args.precisions.split(","):
+        if precision == "bf16" and not bf16_ok:
+            result["skipped"].append(f"bf16: {bf16_why}")
+            continue
+        for t in threads:
+            for mode in args.modes.split(","):
+                for n in points:
+                    cmd = [sys.executable, __file__, "--case", f"{n}:{mode}:{precision}", "--threads", str(t),
+                           "--repeats", str(args.repeats)]  # fmt: skip
+                    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+                    row = json.loads(out.strip().splitlines()[-1])
+                    result["cases"].append(row)
+                    print(f"{precision} threads={t} {mode} N={n}: {row['wall_s_median']:.3f} s "
+                          f"({row['units_wall_median']:.2f} units wall, {row['units_cpu_median']:.2f} cpu)",
+                          file=sys.stderr)  # fmt: skip
+    json.dump(result, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+
+
+if __name__ == "__main__":
+    main()
