@@ -69,8 +69,9 @@ def undecodable_errors() -> tuple[type[BaseException], ...]:
 
 
 @contextlib.contextmanager
-def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
-    """Within the block, a decode failure becomes CorruptFileError(path, "not a valid <what> (<detail>)").
+def reading(path: str | os.PathLike, what: str, hint: str = "") -> Iterator[None]:
+    """Within the block, a decode failure becomes CorruptFileError(path, "not a valid <what> (<detail>)"),
+    followed by "; <hint>" when a hint (what the user can do about it) is given.
 
     A CorruptFileError raised inside passes through unchanged (it already names its file), and so do
     FileNotFoundError (absent is not corrupt) and errors that are not about decoding.
@@ -83,7 +84,10 @@ def reading(path: str | os.PathLike, what: str) -> Iterator[None]:
         detail = str(exc).strip() or type(exc).__name__
         if isinstance(exc, KeyError):
             detail = f"missing {detail}"
-        raise CorruptFileError(path, f"not a valid {what} ({_one_line(detail)})") from exc
+        if "allow_pickle" in detail:  # numpy's way of saying "not .npy": never suggest unpickling a damaged file
+            detail = "not NumPy .npy/.npz data"
+        problem = f"not a valid {what} ({_one_line(detail)})" + (f"; {hint}" if hint else "")
+        raise CorruptFileError(path, problem) from exc
 
 
 def _one_line(text: str, limit: int = 300) -> str:

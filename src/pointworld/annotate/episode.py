@@ -168,7 +168,7 @@ def _save_npz(path: Path, **arrays: np.ndarray) -> None:
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise ValueError(f"{path}: stream file missing")
-    with reading(path, "episode stream file (.npz)"), np.load(path, allow_pickle=False) as z:
+    with reading(path, "episode stream file"), np.load(path, allow_pickle=False) as z:
         missing = [k for k in keys if k not in z.files]
         if missing:
             raise CorruptFileError(path, f"missing stream(s) {missing}; present: {z.files}")
@@ -182,14 +182,14 @@ def read_episode(folder: str | Path) -> Episode:
     if not meta_path.is_file():
         raise ValueError(f"--episode: {folder} has no episode.json (not a pointworld episode; for DROID raw "
                          "folders use pointworld.annotate.droid.read_droid_episode)")
-    with reading(meta_path, "episode.json (JSON text)"):  # damaged files: CorruptFileError naming them (issue 15)
+    with reading(meta_path, "episode.json"):  # damaged files: CorruptFileError naming them (issue 15)
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
         got = (meta.get("format"), meta.get("version")) if isinstance(meta, dict) else type(meta).__name__
         raise CorruptFileError(meta_path, f"expected format {FORMAT!r} version {VERSION}, got {got!r}")
     robot = _load_npz(folder / "robot.npz", ("timestamps", "joint_positions", "gripper_position"))
     cams = {}
-    with reading(meta_path, "episode.json (its cameras)"):
+    with reading(meta_path, "episode.json camera entry"):
         for name, c in meta["cameras"].items():
             z = _load_npz(folder / "cameras" / f"{name}.npz", ("timestamps", "left", "right"))
             cams[name] = EpisodeCamera(

@@ -81,8 +81,9 @@ def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.devi
     meta_path = Path(args.filter_cache) / "filter.json"
     if meta_path.is_file():
         from pointworld.errors import reading
+        from pointworld.eval.expert_filter import REBUILD_HINT
 
-        with reading(meta_path, "filter cache JSON (delete the cache folder to rebuild it)"):
+        with reading(meta_path, "filter cache JSON", hint=REBUILD_HINT):
             cached = json.loads(meta_path.read_text(encoding="utf-8"))
             expert = cached["expert"]
         wanted = str(resolve_checkpoint(args.expert_checkpoint)) if args.expert_checkpoint else expert

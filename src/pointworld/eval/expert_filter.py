@@ -30,6 +30,8 @@ from pointworld.atomic import atomic_write_bytes, atomic_write_text
 from pointworld.errors import CorruptFileError, reading
 from pointworld.types import FlowClip
 
+REBUILD_HINT = "delete the cache folder to rebuild it"
+
 FORMAT = "pointworld-expert-filter-v1"
 _OFFSET = 1 << 20  # voxel coordinates in (-2^20, 2^20) pack into 21 bits each
 
@@ -85,7 +87,7 @@ class ExpertFilter:
         meta_path = self.cache_dir / "filter.json"
         if not meta_path.is_file():
             raise FileNotFoundError(f"filter cache: no {meta_path}; build it with an expert checkpoint first")
-        with reading(meta_path, "filter cache JSON (delete the cache folder to rebuild it)"):
+        with reading(meta_path, "filter cache JSON", hint=REBUILD_HINT):
             self.meta = json.loads(meta_path.read_text(encoding="utf-8"))
             fmt = self.meta.get("format")
             if fmt == FORMAT:
@@ -97,7 +99,7 @@ class ExpertFilter:
         path = self.cache_dir / f"{clip_id}.npz"
         if not path.is_file():
             raise ValueError(f"filter cache: clip {clip_id!r} has no cached mask in {self.cache_dir}")
-        with reading(path, "filter cache mask (delete the cache folder to rebuild it)"):
+        with reading(path, "filter cache mask", hint=REBUILD_HINT):
             with np.load(path, allow_pickle=False) as data:
                 return data["voxels"]
 

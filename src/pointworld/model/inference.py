@@ -94,10 +94,10 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
     prefix, digest = "", meta.get(DIGEST_KEY)
     config_path = weights.parent / CONFIG_FILE
     if "model_config" in meta:
-        with reading(weights, "model checkpoint (its model_config metadata)"):
+        with reading(weights, "model checkpoint's model_config metadata"):
             cfg_data = json.loads(meta["model_config"])
     elif "pointworld" in meta:  # a training checkpoint
-        with reading(weights, "training checkpoint (its metadata)"):
+        with reading(weights, "training checkpoint's metadata"):
             payload = json.loads(meta["pointworld"])
             spec = payload.get("model") or {}
             digest = payload.get(DIGEST_KEY)
@@ -109,7 +109,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
             cfg_data = json.loads(config_path.read_text(encoding="utf-8"))
     else:
         raise CorruptFileError(weights, f"no model config in its metadata and no {CONFIG_FILE} beside it")
-    with reading(weights, "model checkpoint (config)"):
+    with reading(weights, "model checkpoint's config"):
         model = PointWorldModel(config_from_dict(cfg_data))
     with reading(weights, "safetensors checkpoint"):
         tensors = load_file(str(weights), device="cpu")

@@ -295,7 +295,7 @@ def load_task(path: str | os.PathLike) -> Task:
         raise ValueError(f"--task: no such file {path}")
     from pointworld.errors import reading
 
-    with reading(path, "task file (JSON text)"):  # torn, binary or non-UTF-8: CorruptFileError (issue 15)
+    with reading(path, "task file"):  # torn, binary or non-UTF-8: CorruptFileError (issue 15)
         data = json.loads(path.read_text(encoding="utf-8"))
     try:
         return task_from_dict(data, base_dir=path.parent)

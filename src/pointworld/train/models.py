@@ -97,7 +97,7 @@ def load_trained_model(path: str | Path, device: str | torch.device = "cpu") -> 
         model = load_model(file, device)
         return model, {"model": model_spec("pointworld", model.cfg), "step": None}
     model_state, _, meta = load_checkpoint(file)
-    with reading(file, "training checkpoint (its model spec)"):
+    with reading(file, "training checkpoint's model spec"):
         model = rebuild_model(meta["model"])
     try:
         model.load_state_dict(model_state)

@@ -78,10 +78,10 @@ def checkpoint_preprocess(path: str | Path) -> PreprocessConfig:
 
     train_config, record = None, weights.parent / "training.json"
     if "pointworld" in meta:
-        with reading(weights, "training checkpoint (its metadata)"):
+        with reading(weights, "training checkpoint's metadata"):
             train_config = json.loads(meta["pointworld"]).get("train_config")
     elif record.is_file():
-        with reading(record, "training record (JSON object)"):  # damaged: CorruptFileError naming it (issue 15)
+        with reading(record, "training record"):  # damaged: CorruptFileError naming it (issue 15)
             train_config = json.loads(record.read_text(encoding="utf-8")).get("train_config")
     return run_preprocess_config(train_config)
 
