@@ -127,20 +127,31 @@ class OfficialPointWorld(nn.Module):
         p = self.cfg.vit_patch_size
         return torch.cat(layers, dim=-1).view(rgb.shape[0], rgb.shape[1] // p, rgb.shape[2] // p, -1)
 
-    def encode_scene(self, x: OfficialInputs, d: int, capture: dict | None) -> torch.Tensor:
-        raw = (x.scene_features - self.scene_mean[d]) / self.scene_var[d].sqrt()
+    def point_image_features(self, x: OfficialInputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Camera-averaged DINOv3 features (N, 4 D) of the clip's points, whether any view gave one (N,),
+        and the views' patch tokens (V, h, w, 4 D)."""
         tokens = self.image_tokens(x.rgb)
         image, has = point_image_features(x.scene_coord0, tokens, x.depth, x.intrinsic, x.extrinsic,
                                           self.cfg.vit_patch_size, self.cfg.depth_threshold)  # fmt: skip
+        return image, has, tokens
+
+    def encode_scene(self, x: OfficialInputs, d: int, capture: dict | None,
+                     image_features: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:  # fmt: skip
+        raw = (x.scene_features - self.scene_mean[d]) / self.scene_var[d].sqrt()
+        if image_features is None:
+            image, has, tokens = self.point_image_features(x)
+        else:
+            (image, has), tokens = image_features, None
         image_feat = self.image_proj(image) * x.scene_exists[:, None]
         out = self.scene_fuse(
             torch.cat([self.image_norm(image_feat), self.scene_raw_norm(self.scene_raw_proj(raw))], 1)
         )
         if capture is not None:
-            v, h, w, _ = tokens.shape
-            layers = tokens.view(v, h * w, len(self.cfg.vit_layers), -1).permute(2, 0, 1, 3)  # (L, V, h w, D)
-            capture.update(scene_features_norm=raw, dino_patch_tokens=layers, dino_aggregated=image,
-                           dino_point_has_feature=has, scene_encoder2d_out=image_feat, scene_feat0=out)  # fmt: skip
+            capture.update(scene_features_norm=raw, dino_aggregated=image, dino_point_has_feature=has,
+                           scene_encoder2d_out=image_feat, scene_feat0=out)  # fmt: skip
+            if tokens is not None:
+                v, h, w, _ = tokens.shape
+                capture["dino_patch_tokens"] = tokens.view(v, h * w, len(self.cfg.vit_layers), -1).permute(2, 0, 1, 3)
         return out
 
     def encode_robot(self, x: OfficialInputs, d: int, capture: dict | None) -> torch.Tensor:
@@ -182,8 +193,15 @@ class OfficialPointWorld(nn.Module):
     def _capture_hook(capture: dict, name: str, module: nn.Module):
         return module.register_forward_hook(lambda m, a, out: capture.__setitem__(name, out))
 
-    def forward(self, x: OfficialInputs, capture: dict | None = None) -> dict[str, torch.Tensor]:
-        """capture: a dict to receive the intermediate tensors (names as in the fixture's mid/ group)."""
+    def forward(
+        self,
+        x: OfficialInputs,
+        capture: dict | None = None,
+        image_features: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """capture: a dict to receive the intermediate tensors (names as in the fixture's mid/ group);
+        image_features: precomputed (point_image_features' first two results) to skip the ViT, e.g. when a
+        planner scores many robot motions on one captured scene."""
         if not isinstance(x, OfficialInputs):
             raise ValueError(
                 f"inputs: the released model takes OfficialInputs (points, features and camera images of one clip), "
@@ -193,7 +211,7 @@ class OfficialPointWorld(nn.Module):
         d = self.domain_index(x.domain)
         T, R = x.robot_flows.shape[:2]
         n = x.scene_coord0.shape[0]
-        scene_tok = self.encode_scene(x, d, capture)  # (N, C)
+        scene_tok = self.encode_scene(x, d, capture, image_features)  # (N, C)
         robot_tok = self.encode_robot(x, d, capture)  # (T, R, C)
         exists = torch.cat([x.scene_exists, x.robot_exists.reshape(-1)])  # (N + T R,)
         coord = torch.cat([x.scene_coord0, x.robot_flows.reshape(T * R, 3)])[exists]
