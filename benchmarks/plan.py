@@ -90,18 +90,26 @@ def main() -> None:
     }  # fmt: skip
     windows = -(-cfg.horizon // world_model.horizon)
     overhead_per_candidate = t["planner_s"] / plan.candidates_evaluated
+    # seconds per candidate-window in the real plan, rescaled by the single-call rates at other batch sizes
+    measured_window_s = t["dynamics_s"] / (plan.candidates_evaluated * windows)
     by_k = {r["K"]: r["candidates_per_s"] for r in rates}
+
+    def nearest(k: int) -> int:
+        return min(by_k, key=lambda x: abs(x - k))
+
     estimates = {}
     for name, prof in PROFILES.items():
-        k = min(by_k, key=lambda x, b=prof.batch_size: abs(x - b))  # the measured K nearest the profile's batch
         n = prof.num_samples * prof.iterations + 1
-        dyn_s = n * windows / by_k[k]
+        k = nearest(prof.batch_size)
+        dyn_s = n * windows * measured_window_s * by_k[nearest(cfg.batch_size)] / by_k[k]
         estimates[name] = {
             "samples": prof.num_samples, "iterations": prof.iterations, "batch_size": prof.batch_size,
             "candidates": n, "model_calls": -(-prof.num_samples // prof.batch_size) * prof.iterations * windows
             + windows, "rate_from_K": k, "dynamics_s": dyn_s, "planner_s": n * overhead_per_candidate,
             "plan_s": dyn_s + n * overhead_per_candidate, "extrapolated": name != args.measure_profile,
         }  # fmt: skip
+    estimates[args.measure_profile].update(dynamics_s=t["dynamics_s"], planner_s=t["planner_s"],
+                                           plan_s=t["total_s"])  # fmt: skip
     result["plan_time_by_profile"] = estimates
     env.close()
     text = json.dumps(result, indent=1, default=lambda v: float(v) if isinstance(v, np.floating) else str(v))

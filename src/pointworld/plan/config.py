@@ -71,8 +71,9 @@ class MPPIConfig:
     """Planned steps of 0.1 s (A.9.1: 30), rolled out in windows of the dynamics model's H."""
     window: int = 10
     """Steps per dynamics window (the world model's H = 10)."""
-    batch_size: int = 64
-    """Candidates per dynamics call (K)."""
+    batch_size: int = 16
+    """Candidates per dynamics call (K); 16 is the fastest per candidate for the tiny model on a CPU
+    (benchmarks/plan.py: 6.5 candidates/s at K = 16, 4.8 at K = 64, 2.6 at K = 256)."""
     translation_unit: float = 0.10
     """Metres of TCP translation per normalised action unit."""
     rotation_unit: float = 0.30
@@ -139,10 +140,10 @@ class MPPIConfig:
 
 PAPER = MPPIConfig()
 """A.9.1 as written: 256 samples x 20 iterations, 30 steps in windows of 10."""
-CPU = dataclasses.replace(PAPER, num_samples=32, iterations=8, batch_size=32)
+CPU = dataclasses.replace(PAPER, num_samples=32, iterations=8)
 """Reduced CPU profile used by `plan bench` by default: 32 samples x 8 iterations (~4 % of the paper's
 dynamics calls), same horizon, knots and noise range."""
-BENCH = dataclasses.replace(PAPER, num_samples=16, iterations=4, replan_iterations=2, batch_size=16)
+BENCH = dataclasses.replace(PAPER, num_samples=16, iterations=4, replan_iterations=2)
 """The benchmark's profile: 16 samples x 4 iterations, warm-started replans of 2 iterations."""
 QUICK = dataclasses.replace(PAPER, num_samples=8, iterations=2, batch_size=8)
 """`plan bench --quick` (a smoke test of the whole loop): 8 samples x 2 iterations."""
