@@ -214,6 +214,10 @@ def run_demo(args: argparse.Namespace) -> int:
 
         result["plan"] = add_plan_to_demo(image, world_model)
         result["timings_s"]["total"] = round(time.perf_counter() - start, 2)
+    # issue 14: the same scene and prediction in the browser (error and sigma maps, baselines, metrics)
+    view = ["pointworld", "view", "rollout", "--demo", "--seed", str(args.seed), "--clip-index", str(args.clip_index),
+            "--category", args.category] + (["--checkpoint", str(args.checkpoint)] if args.checkpoint else [])
+    result["view_in_browser"] = " ".join(view)
     emit(result, args.json)
     return 0
 

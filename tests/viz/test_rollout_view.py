@@ -101,6 +101,13 @@ def test_cli_exports_all_steps_and_rejects_bad_input(sim_shards, tmp_path, capsy
     recording = read_recording(out)
     times = sorted({t for t, m in recording["messages"] if m.get("name") == "/prediction"})
     assert len(times) == 10 and recording["duration"] == pytest.approx(1.0)
+    # The command `pointworld demo` prints: the demo's scene, simulated again, in the browser.
+    demo = tmp_path / "demo.viser"
+    assert main(["view", "rollout", "--demo", "--seed", "7", "--clip-index", "0", "--category", "rigid", "--port", "0",
+                 "--max-scene-points", "600", "--baselines", "", "--export", str(demo)]) == 0  # fmt: skip
+    assert any(m.get("name") == "/prediction" for _, m in read_recording(demo)["messages"])
+    assert main(["view", "rollout", "--data", str(sim_shards), "--seed", "3"]) == 2
+    assert "only with --demo" in capsys.readouterr().err
     assert main(["view", "rollout", "--data", str(tmp_path / "missing"), "--port", "0"]) == 2
     assert "no such folder" in capsys.readouterr().err
     assert main(["view", "rollout", "--data", str(sim_shards), "--export", str(tmp_path / "x.gif")]) == 2

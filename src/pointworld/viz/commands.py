@@ -51,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, default=None, help="shard folder with ground truth (or --demo)")
     p.add_argument("--demo", action="store_true",
                    help="the scene of `pointworld demo` (simulated now; same seed, clip and category)")
+    p.add_argument("--seed", type=int, default=None, help="with --demo: the demo's --seed (default: the demo's)")
+    p.add_argument("--clip-index", type=int, default=None, help="with --demo: the demo's --clip-index")
+    p.add_argument("--category", default=None, help="with --demo: the demo's --category")
     p.add_argument("--clip", default=None, help="clip id or manifest index to open first")
     p.add_argument("--baselines", default="zero_motion,gripper_follow",
                    help="comma list of zero_motion, gripper_follow (empty: the model only)")
@@ -161,6 +164,10 @@ def _rollout_inputs(args: argparse.Namespace):
 
     from pointworld.viz.rollout_scene import checkpoint_preprocess
 
+    if args.demo == (args.data is not None):
+        raise ValueError("--data: give a shard folder or --demo (exactly one)")
+    if not args.demo and (args.seed, args.clip_index, args.category) != (None, None, None):
+        raise ValueError("--seed/--clip-index/--category: only with --demo")
     world_model, checkpoint = None, None
     if not args.no_model:
         from pointworld.demo import load_world_model
@@ -176,12 +183,12 @@ def _rollout_inputs(args: argparse.Namespace):
         if args.max_scene_points < 1:
             raise ValueError(f"--max-scene-points: must be at least 1, got {args.max_scene_points}")
         preprocess = dataclasses.replace(preprocess, max_scene_points=args.max_scene_points)
-    if args.demo == (args.data is not None):
-        raise ValueError("--data: give a shard folder or --demo (exactly one)")
     if args.demo:
         from pointworld.demo import DEMO_CATEGORY, DEMO_CLIP_INDEX, DEMO_SEED, simulate_scene
 
-        raw = simulate_scene(DEMO_SEED, DEMO_CLIP_INDEX, DEMO_CATEGORY).clip
+        seed = DEMO_SEED if args.seed is None else args.seed
+        clip_index = DEMO_CLIP_INDEX if args.clip_index is None else args.clip_index
+        raw = simulate_scene(seed, clip_index, args.category or DEMO_CATEGORY).clip
         return [raw.clip_id], (lambda i: raw), world_model, preprocess
     index = _open_index(args.data)
     return list(index.clip_ids), index.read, world_model, preprocess

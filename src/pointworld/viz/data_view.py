@@ -29,7 +29,7 @@ def look_at_scene(server: viser.ViserServer, centre: np.ndarray, extent: float,
     """Point the initial camera of new browser tabs at `centre` from `direction`, framing `extent` metres."""
     d = np.asarray(direction, dtype=np.float64)
     d /= np.linalg.norm(d)
-    distance = max(extent, 0.2) * 1.3
+    distance = max(extent, 0.2) * 1.05
     server.initial_camera.look_at = tuple(float(v) for v in centre)
     server.initial_camera.position = tuple(float(v) for v in centre + distance * d)
     server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -54,6 +54,7 @@ class DataViewer:
         self.flow_lines = None
         self.frusta: list = []
         self._movers = np.zeros(0, dtype=np.int64)
+        self._flow_vmax = 1e-3
         gui = server.gui
         self.clip_menu = gui.add_dropdown("clip", list(index.clip_ids), initial_value=index.clip_ids[0])
         self.timeline = Timeline(server, 0, 1, self._draw_step)
@@ -89,13 +90,15 @@ class DataViewer:
         for f in self.frusta:
             f.remove()
         self.frusta = []
-        scale = max(0.05, 0.08 * view.extent())
+        scale = max(0.02, 0.035 * view.extent())  # small: the frusta must not hide the scene
         for cam in view.cameras:
             self.frusta.append(scene.add_camera_frustum(
                 f"/cameras/{cam.name}", fov=cam.fov, aspect=cam.aspect, scale=scale, image=cam.image,
                 wxyz=cam.wxyz, position=cam.position, visible=self.show_cameras.value, thickness=0.003))  # fmt: skip
-        moving = view.displacement().max(0) > self.move_threshold
+        largest = view.displacement().max(0)  # (N,) over the clip; computed once, not per step
+        moving = largest > self.move_threshold
         self._movers = np.flatnonzero(moving)[stride_indices(int(moving.sum()), MAX_FLOW_LINES)]
+        self._flow_vmax = max(float(largest[self._movers].max()) if len(self._movers) else 0.0, 1e-3)
         self.info.content = metadata_markdown(view)
         look_at_scene(self.server, view.centre(), view.extent())
         self.timeline.set_range(0, view.num_frames - 1)
@@ -136,8 +139,7 @@ class DataViewer:
             return
         segments = np.stack([view.flows[0, movers], view.flows[t, movers]], axis=1)  # (M, 2, 3)
         disp = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=-1)
-        vmax = max(float(view.displacement()[:, movers].max()), 1e-3)
-        colors = colormap(disp, 0.0, vmax, FLOW_COLORMAP)
+        colors = colormap(disp, 0.0, self._flow_vmax, FLOW_COLORMAP)
         self.flow_lines = self.server.scene.add_line_segments(
             "/flows", segments, np.repeat(colors[:, None], 2, axis=1), thickness=0.0015,
             visible=self.show_flows.value)  # fmt: skip
