@@ -69,15 +69,17 @@ def main() -> None:
     parser.add_argument("--robot", type=int, default=190, help="robot points per frame (500 before grid sampling)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--vit-bf16", action="store_true", help="run the frozen ViT under bf16 autocast")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     cfg = official_config(args.size, args.predictor_dim, args.patch_size)
     model = OfficialPointWorld(cfg).eval()
+    model.vit_dtype = torch.bfloat16 if args.vit_bf16 else None
     vit = sum(p.numel() for p in model.vit.parameters())
     total = sum(p.numel() for p in model.parameters())
     result = {"size": args.size, "predictor_dim": args.predictor_dim, "patch_size": args.patch_size,
-              "threads": args.threads, "params_millions": round(total / 1e6, 1),
+              "threads": args.threads, "vit_bf16": args.vit_bf16, "params_millions": round(total / 1e6, 1),
               "vit_params_millions": round(vit / 1e6, 1), "runs": []}  # fmt: skip
     rng = np.random.default_rng(0)
     with torch.no_grad():

@@ -128,3 +128,15 @@ def test_confidence_follows_the_release_formula():
     log_var = torch.tensor([-20.0, 0.0, math.log(50.0), 10.0])
     expected = torch.tensor([1.0, 1 - (1 - 1e-6) / (1e2 - 1e-6), 1 - (50 - 1e-6) / (1e2 - 1e-6), 0.0])
     torch.testing.assert_close(confidence(log_var), expected, rtol=0, atol=1e-6)
+
+
+def test_bf16_vit_stays_within_the_release_default_settings_spread(model):
+    """The release's own default eval settings move pred_norm by up to 3.4e-3 (fixture tolerances.json)."""
+    model.vit_dtype = torch.bfloat16
+    try:
+        with torch.no_grad():
+            out = model(clip_inputs("unique_voxel"))
+    finally:
+        model.vit_dtype = None
+    err = (out["pred_norm"] - reference()["unique_voxel/out/pred_norm"]).abs().max().item()
+    assert 10 * DEEP < err < 1e-2

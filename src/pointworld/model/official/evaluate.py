@@ -45,9 +45,15 @@ def official_clips(data: str | Path) -> Iterator[OfficialClip]:
 @torch.no_grad()
 def evaluate_official(checkpoint: str | Path, data: str | Path, max_clips: int | None = None,
                       num_cameras: int | None = None, move_threshold: float = 0.01,
-                      device: str = "cpu") -> dict[str, Any]:  # fmt: skip
-    """Summary of the model and zero_motion on the clips of `data` (see module); also seconds per forward."""
+                      device: str = "cpu", vit_precision: str = "fp32") -> dict[str, Any]:  # fmt: skip
+    """Summary of the model and zero_motion on the clips of `data` (see module); also seconds per forward.
+
+    vit_precision: 'fp32' (exact) or 'bf16'/'auto' (the frozen ViT under bf16 autocast; the rest stays fp32).
+    """
+    if vit_precision not in ("fp32", "bf16", "auto"):
+        raise ValueError(f"precision: expected fp32, bf16 or auto, got {vit_precision!r}")
     model = load_converted(checkpoint, device)
+    model.vit_dtype = None if vit_precision == "fp32" else torch.bfloat16
     cams = (2, 2) if num_cameras is None else (num_cameras, num_cameras)
     acc = {"model": MetricAccumulator(), "zero_motion": MetricAccumulator()}
     seconds, points = [], []
@@ -100,8 +106,11 @@ def run_release_eval(args) -> int:
                          "is always reported beside it)")  # fmt: skip
     num_cameras = args.num_cameras if isinstance(args.num_cameras, int) else None
     device = args.device or "cpu"
-    results = evaluate_official(args.checkpoint, args.data, args.max_clips, num_cameras, args.move_threshold, device)
-    out = {"data": str(args.data), "checkpoint": str(args.checkpoint), "model": "official", **results.pop("model"),
+    precision = getattr(args, "precision", "fp32")
+    results = evaluate_official(args.checkpoint, args.data, args.max_clips, num_cameras, args.move_threshold, device,
+                                precision)  # fmt: skip
+    out = {"data": str(args.data), "checkpoint": str(args.checkpoint), "model": "official", "vit_precision": precision,
+           **results.pop("model"),
            "baselines": results}  # fmt: skip
     emit(out, args.json)
     return 0

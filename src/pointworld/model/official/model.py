@@ -90,6 +90,8 @@ class OfficialPointWorld(nn.Module):
         self.vit = DinoV3(cfg.vit_embed_dim, cfg.vit_depth, cfg.vit_heads, cfg.vit_patch_size, cfg.vit_storage_tokens,
                           cfg.vit_rope_base, cfg.vit_ffn_ratio, cfg.vit_norm_eps)  # fmt: skip
         self.vit.requires_grad_(False)
+        self.vit_dtype: torch.dtype | None = None
+        """None: the ViT runs in float32 (exact); torch.bfloat16: under autocast (~3.7x less CPU time with AMX)."""
         self.image_proj = nn.Linear(cfg.vit_embed_dim * len(cfg.vit_layers), c)
         self.image_norm = nn.LayerNorm(c)
         self.scene_raw_proj = nn.Linear(cfg.scene_feature_dim, c)
@@ -122,10 +124,11 @@ class OfficialPointWorld(nn.Module):
 
     def image_tokens(self, rgb: torch.Tensor) -> torch.Tensor:
         """(V, H, W, 3) uint8 -> (V, h, w, 4 D) concatenated patch tokens of the chosen layers."""
-        with torch.no_grad():
+        low = self.vit_dtype is not None
+        with torch.no_grad(), torch.autocast(rgb.device.type, dtype=self.vit_dtype, enabled=low):
             layers = self.vit.intermediate_patch_tokens(normalise_images(rgb), self.cfg.vit_layers)
         p = self.cfg.vit_patch_size
-        return torch.cat(layers, dim=-1).view(rgb.shape[0], rgb.shape[1] // p, rgb.shape[2] // p, -1)
+        return torch.cat(layers, dim=-1).float().view(rgb.shape[0], rgb.shape[1] // p, rgb.shape[2] // p, -1)
 
     def point_image_features(self, x: OfficialInputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Camera-averaged DINOv3 features (N, 4 D) of the clip's points, whether any view gave one (N,),
