@@ -10,7 +10,7 @@ from pointworld.cli import main
 def test_plan_run_with_the_oracle_writes_a_picture_and_a_report(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["plan", "run", "--family", "push_box", "--index", "0", "--dynamics", "oracle", "--profile", "quick",
-               "--out", str(out), "--json"])  # fmt: skip
+               "--samples", "4", "--iterations", "1", "--out", str(out), "--json"])  # fmt: skip
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     report = json.loads((out / "report.json").read_text())

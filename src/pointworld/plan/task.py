@@ -383,8 +383,10 @@ def target_positions(target: Target, points: np.ndarray) -> np.ndarray:
         if len(goal) == 1:
             return points + (goal[0] - points.mean(axis=0))
         if len(goal) != len(points):
-            raise ValueError(f"target.positions: {len(goal)} positions for {len(points)} selected points; give 1 "
-                             "(where the selection's centroid goes) or one per selected point")
+            raise ValueError(
+                f"target.positions: {len(goal)} positions for {len(points)} selected points; give 1 "
+                "(where the selection's centroid goes) or one per selected point"
+            )
         return goal
     pivot = points.mean(axis=0) if target.about == "centroid" else np.asarray(target.about)
     R = rpy_matrix(target.rotation_rpy)
