@@ -220,7 +220,7 @@ def solve_ik(scene: EpisodeScene, q0: np.ndarray, pos: np.ndarray, yaws: np.ndar
             mujoco.mj_comPos(m, d)
             err_p = pos[f] - d.xpos[scene.tcp_body]
             R = d.xmat[mount].reshape(3, 3)
-            err_r = 0.5 * (np.cross(R[:, 0], R_des[:, 0]) + np.cross(R[:, 1], R_des[:, 1]) + np.cross(R[:, 2], R_des[:, 2]))
+            err_r = 0.5 * np.cross(R.T, R_des.T).sum(0)  # small-angle rotation error, world frame
             if np.linalg.norm(err_p) < 1e-4 and np.linalg.norm(err_r) < 1e-3:
                 break
             mujoco.mj_jacBody(m, d, jacp, None, scene.tcp_body)
@@ -288,7 +288,8 @@ def generate_episode(out: str | Path, seed: int, category: str | None = None, cf
     for _ in range(int(0.3 / m.opt.timestep)):
         mujoco.mj_step(m, d)
     renderer = SceneRenderer(m, cfg.width, cfg.height)
-    cams = [f"{c}_{s}" for c in EXTERNAL_CAMERAS for s in ("left", "right")] + [f"{ROBOT_PREFIX}{WRIST_CAMERA}_{s}" for s in ("left", "right")]
+    cams = [f"{c}_{s}" for c in EXTERNAL_CAMERAS for s in ("left", "right")]
+    cams += [f"{ROBOT_PREFIX}{WRIST_CAMERA}_{s}" for s in ("left", "right")]
     images = {c: np.zeros((n, cfg.height, cfg.width, 3), np.uint8) for c in cams}
     truth_depth = {c: np.zeros((n, cfg.height, cfg.width), np.float32) for c in EXTERNAL_CAMERAS}
     truth_type = {c: np.zeros((n, cfg.height, cfg.width), np.int16) for c in EXTERNAL_CAMERAS}

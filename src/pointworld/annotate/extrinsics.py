@@ -1,0 +1,263 @@
+"""External-camera extrinsics (A.5.2): initialisation and robot-depth refinement.
+
+Initialisation: the dataset's values by default; `init_from_wrist_chain` is the paper's VGGT route
+(T_E0<-B from the wrist chain averaged over frames, then T_Ci<-B = T_E0<-Ci^-1 T_E0<-B), fed by any
+multi-view pose estimator (pointworld.annotate.adapters.VGGTPoses).
+
+Refinement: a 6-DoF update per external camera, T_base_cam <- T_base_cam exp(delta) (the error lives in
+the camera frame), shared by all frames, optimised jointly for all cameras by Adam on the robot-depth
+reprojection L1 of A.5.2. Robot surface points (all links, sampled on the visual meshes) are carried by
+forward kinematics of the recorded joints, projected through the current extrinsics, z-buffered and
+deduplicated per pixel (the nearest point of a pixel is the one the camera sees); the observed depth is
+read bilinearly at the projection, so the loss has gradients across the image as well as along the
+optical axis. Supervision: observed depth in [0.3, 2.0] m, |residual| below `gate` (pixels where a scene
+object hides the robot, or the robot's silhouette spills onto background); camera-frame pairs with fewer
+than `min_pixels` robot pixels are dropped before refinement (for every camera, as A.5.2).
+Parameters are scaled (1 unit = 1 cm, 1 degree) so one learning rate suits both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from pointworld.robots.embodiments import Embodiment
+from pointworld.robots.surface import SurfaceSample, sample_link_surfaces
+from pointworld.types import CameraIntrinsics
+
+TRUSTED_DEPTH = (0.3, 2.0)
+"""A.5.2: observed robot depth used for refinement (m)."""
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Robot-depth refinement settings."""
+
+    iterations: int = 200
+    """Adam steps."""
+    lr: float = 0.05
+    """Adam learning rate in scaled units (0.05 = at most ~0.5 mm / 0.05 deg per step); cosine-decayed."""
+    translation_unit: float = 0.01
+    """Metres per translation parameter unit."""
+    rotation_unit_deg: float = 1.0
+    """Degrees per rotation parameter unit."""
+    trusted_depth: tuple[float, float] = TRUSTED_DEPTH
+    """Observed depth range that supervises (m)."""
+    min_pixels: int = 2000
+    """Camera-frame pairs with fewer valid robot pixels are dropped (for all cameras)."""
+    gate: float = 0.08
+    """Residuals larger than this (m) are ignored (occluded robot, silhouette on background)."""
+    zbuffer_tol: float = 0.01
+    """A robot point is visible if within this (m) of its pixel's nearest robot point."""
+    max_frames: int = 10
+    """Frames used (evenly spread over the episode); more adds little once the robot has moved."""
+    robot_points: int = 60000
+    """Surface points sampled on the robot's links."""
+    seed: int = 0
+    """Seed of the surface sample."""
+
+
+def robot_surface(embodiment: Embodiment, num_points: int, seed: int = 0) -> SurfaceSample:
+    """Points on every link with visual geometry (arm and gripper), in link frames."""
+    model = embodiment.model
+    links = sorted({model.body(int(model.geom_bodyid[g])).name for g in range(model.ngeom)} - {"world"})
+    return sample_link_surfaces(model, links, num_points, np.random.default_rng(seed))
+
+
+def robot_points_base(embodiment: Embodiment, sample: SurfaceSample, qpos: np.ndarray) -> np.ndarray:
+    """qpos (F, nq) -> (F, P, 3) float64 surface points in the base frame."""
+    poses = embodiment.link_poses(qpos)  # (F, nbody, 4, 4)
+    per = poses[:, sample.body]  # (F, P, 4, 4)
+    return np.einsum("fpij,pj->fpi", per[..., :3, :3], sample.points) + per[..., :3, 3]
+
+
+def so3_exp(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) rotation vectors -> (..., 3, 3) rotation matrices (Rodrigues, safe at zero)."""
+    theta2 = (w * w).sum(-1, keepdim=True)[..., None]  # (..., 1, 1)
+    theta = torch.sqrt(theta2 + 1e-24)
+    K = torch.zeros(*w.shape[:-1], 3, 3, dtype=w.dtype, device=w.device)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    K = K - K.transpose(-1, -2)
+    small = theta2 < 1e-12
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / torch.clamp(theta2, min=1e-24))
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand_as(K)
+    return eye + a * K + b * (K @ K)
+
+
+def apply_update(T_base_cam: torch.Tensor, delta: torch.Tensor, cfg: RefineConfig) -> torch.Tensor:
+    """T (V, 4, 4) and scaled 6-DoF updates delta (V, 6) = [rotation (deg units), translation (cm units)]
+    -> T exp(delta) (V, 4, 4)."""
+    w = delta[:, :3] * np.deg2rad(cfg.rotation_unit_deg)
+    t = delta[:, 3:] * cfg.translation_unit
+    U = torch.zeros_like(T_base_cam)
+    U[:, :3, :3] = so3_exp(w)
+    U[:, :3, 3] = t
+    U[:, 3, 3] = 1.0
+    return T_base_cam @ U
+
+
+@dataclass
+class RobotPixels:
+    """Per camera-frame robot pixels under some extrinsics: observed and predicted depth at each.
+
+    obs, pred: (K,) tensors; cam, frame: (K,) int64 indices of each pixel's camera and frame."""
+
+    obs: torch.Tensor
+    pred: torch.Tensor
+    cam: torch.Tensor
+    frame: torch.Tensor
+
+
+def robot_pixels(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
+                 cfg: RefineConfig) -> RobotPixels:
+    """Project robot points and read the observed depth there.
+
+    points: (F, P, 3) base frame; T_base_cam: (V, 4, 4); K: (V, 3, 3); depth: (V, F, H, W) observed, 0 = invalid.
+    Differentiable in T_base_cam (the z-buffer and validity are decided without gradients).
+    """
+    V, Fn, H, W = depth.shape
+    R, t = T_base_cam[:, :3, :3], T_base_cam[:, :3, 3]
+    cam = (points[None] - t[:, None, None, :]) @ R[:, None]  # (V, F, P, 3): rows of Rᵀ (x - t)
+    z = cam[..., 2]
+    zs = z.clamp_min(1e-6)
+    u = K[:, 0, 0, None, None] * cam[..., 0] / zs + K[:, 0, 2, None, None]
+    v = K[:, 1, 1, None, None] * cam[..., 1] / zs + K[:, 1, 2, None, None]
+    with torch.no_grad():
+        ui, vi = torch.round(u).long(), torch.round(v).long()
+        inside = (z > 1e-3) & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
+        pix = (torch.arange(V)[:, None, None] * Fn + torch.arange(Fn)[None, :, None]) * (H * W) + vi * W + ui
+        pix = torch.where(inside, pix, torch.zeros_like(pix))
+        zk = torch.where(inside, z, torch.full_like(z, float("inf")))
+        zbuf = torch.full((V * Fn * H * W,), float("inf"), dtype=z.dtype)
+        zbuf.scatter_reduce_(0, pix.reshape(-1), zk.reshape(-1), reduce="amin")
+        # Points are samples, so some pixels of a front surface hold only a point of a surface behind it:
+        # compare with the nearest point in a 3x3 neighbourhood (min-pooled z-buffer) to drop those too.
+        zimg = zbuf.reshape(V * Fn, 1, H, W)
+        zimg = torch.where(torch.isinf(zimg), torch.full_like(zimg, 1e6), zimg)
+        zmin = -F.max_pool2d(-zimg, 3, stride=1, padding=1)
+        nearest = inside & (zk <= zbuf[pix] + 1e-9) & (zk <= zmin.reshape(-1)[pix] + cfg.zbuffer_tol)
+        obs_near = depth.reshape(-1)[pix]
+        lo, hi = cfg.trusted_depth
+        keep = nearest & (obs_near >= lo) & (obs_near <= hi)
+    # bilinear observed depth at the projection (gradients flow through u, v)
+    grid = torch.stack([2 * (u + 0.5) / W - 1, 2 * (v + 0.5) / H - 1], -1)  # (V, F, P, 2), align_corners=False
+    obs = F.grid_sample(depth.reshape(V * Fn, 1, H, W), grid.reshape(V * Fn, 1, -1, 2), mode="bilinear",
+                        padding_mode="border", align_corners=False).reshape(V, Fn, -1)
+    with torch.no_grad():
+        # bilinear taps that touch an invalid (0) pixel are unreliable: compare with nearest-neighbour
+        keep &= (obs - obs_near).abs() < cfg.gate
+    idx = keep.nonzero(as_tuple=True)
+    return RobotPixels(obs[idx], z[idx], idx[0], idx[1])
+
+
+def reprojection_l1(px: RobotPixels, gate: float | None = None) -> torch.Tensor:
+    """Mean |observed - predicted| depth over robot pixels (residuals above gate ignored when given)."""
+    r = (px.obs - px.pred).abs()
+    if gate is not None:
+        r = r[r.detach() < gate]
+    return r.mean() if r.numel() else r.sum()
+
+
+@dataclass
+class RefineResult:
+    """T_base_cam: (V, 4, 4) refined extrinsics; frames: frame indices used; history: loss per step (m);
+    pixels_per_camera: valid robot pixels per camera at the start; l1_before / l1_after (m)."""
+
+    T_base_cam: np.ndarray
+    frames: np.ndarray
+    history: list[float]
+    pixels_per_camera: list[int]
+    l1_before: float
+    l1_after: float
+
+
+def select_frames(counts: np.ndarray, min_pixels: int) -> np.ndarray:
+    """Frames whose robot pixel count (V, F) reaches min_pixels in every camera."""
+    return np.nonzero((counts >= min_pixels).all(0))[0]
+
+
+def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], depth: np.ndarray,
+                      points: np.ndarray, cfg: RefineConfig | None = None) -> RefineResult:
+    """Jointly refine V external cameras on robot-depth reprojection L1.
+
+    T_init: (V, 4, 4) base-frame extrinsics (camera -> base); depth: (V, F, H, W) observed metric depth
+    (0 = invalid); points: (F, P, 3) robot surface points in the base frame at the same F frames.
+    """
+    cfg = cfg or RefineConfig()
+    T_init = np.asarray(T_init, dtype=np.float64)
+    V, Fn = depth.shape[:2]
+    if T_init.shape != (V, 4, 4) or len(intrinsics) != V:
+        raise ValueError(f"T_init/intrinsics: expected {V} cameras (from depth), got {T_init.shape} and "
+                         f"{len(intrinsics)} intrinsics")
+    if points.shape[0] != Fn:
+        raise ValueError(f"points: expected {Fn} frames (from depth), got {points.shape}")
+    # float32 is plenty for millimetres at a few metres and halves the work of the inner loop
+    T0 = torch.as_tensor(T_init, dtype=torch.float32)
+    K = torch.as_tensor(np.stack([k.K for k in intrinsics]), dtype=torch.float32)
+    D = torch.as_tensor(np.asarray(depth), dtype=torch.float32)
+    P = torch.as_tensor(np.asarray(points), dtype=torch.float32)
+    # Candidate frames, evenly spread: counting robot pixels in every frame of a long episode costs more
+    # than the refinement itself and adds frames that look alike.
+    cand = np.unique(np.linspace(0, Fn - 1, min(Fn, 3 * cfg.max_frames)).round().astype(int))
+    with torch.no_grad():
+        px = robot_pixels(P[cand], T0, K, D[:, cand], cfg)
+        counts = np.zeros((V, len(cand)), dtype=np.int64)
+        np.add.at(counts, (px.cam.numpy(), px.frame.numpy()), 1)
+    good = select_frames(counts, cfg.min_pixels)
+    frames, counts = cand[good], counts[:, good]
+    if len(frames) == 0:
+        raise ValueError(f"depth: no frame has >= {cfg.min_pixels} valid robot pixels in every camera "
+                         "(lower RefineConfig.min_pixels for small images); the robot is not visible or the "
+                         "initial extrinsics are far off")
+    if len(frames) > cfg.max_frames:
+        pick = np.linspace(0, len(frames) - 1, cfg.max_frames).round().astype(int)
+        frames, counts = frames[pick], counts[:, pick]
+    P, D = P[frames], D[:, frames]
+    delta = torch.zeros(V, 6, dtype=torch.float32, requires_grad=True)
+    opt = torch.optim.Adam([delta], lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iterations)
+    history = []
+    for _ in range(cfg.iterations):
+        opt.zero_grad()
+        loss = reprojection_l1(robot_pixels(P, apply_update(T0, delta, cfg), K, D, cfg))
+        loss.backward()
+        opt.step()
+        sched.step()
+        history.append(float(loss.detach()))
+    with torch.no_grad():
+        T = apply_update(T0, delta, cfg)
+        after = float(reprojection_l1(robot_pixels(P, T, K, D, cfg)))
+    return RefineResult(T.double().numpy(), frames, history, counts.sum(1).tolist(), history[0] if history else
+                        float("nan"), after)
+
+
+def init_from_wrist_chain(T_E0_W: np.ndarray, T_E0_C: np.ndarray, T_B_G: np.ndarray, T_G_W: np.ndarray) -> np.ndarray:
+    """A.5.2 initialisation from a multi-view pose estimator, in this project's camera -> base convention.
+
+    T_E0_W: (F, 4, 4) wrist camera poses in the estimator frame E0 (camera -> E0); T_E0_C: (V, 4, 4) external
+    camera poses in E0; T_B_G: (F, 4, 4) gripper mount poses in the base frame (FK); T_G_W: (4, 4) wrist camera
+    mount (camera -> gripper). Returns (V, 4, 4) T_base_cam.
+
+    The paper writes the same chain with base -> camera transforms: T_E0<-B = T_E0<-W_t T_W_t<-B, averaged over
+    frames; T_Ci<-B = T_E0<-Ci^-1 T_E0<-B. Here T_B_E0 = T_B_G T_G_W T_E0_W^-1 per frame (averaged: mean
+    translation, rotation by projecting the mean matrix onto SO(3)), then T_B_Ci = T_B_E0 T_E0_Ci.
+    Note the estimator's translation scale must be metric (VGGT's is up to scale: rescale it first).
+    """
+    per = T_B_G @ T_G_W @ np.linalg.inv(T_E0_W)  # (F, 4, 4) estimates of T_B_E0
+    T = np.eye(4)
+    U, _, Vt = np.linalg.svd(per[:, :3, :3].mean(0))
+    T[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    T[:3, 3] = per[:, :3, 3].mean(0)
+    return T[None] @ T_E0_C
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(translation error in mm, rotation error in degrees) between two (4, 4) camera poses."""
+    dt = np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) * 1000.0
+    R = T_est[:3, :3].T @ T_true[:3, :3]
+    ang = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+    return float(dt), float(ang)
