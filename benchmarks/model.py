@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/model.py > model_bench.json            # CPU, tiny + small
     .venv/bin/python benchmarks/model.py --device cuda --presets base   # on a GPU
+    .venv/bin/python benchmarks/model.py --skip-forward --precision bf16 --ks 1,16,64,256   # planning throughput
 
 Prints one JSON object. Each (preset, scene points) case runs in a fresh subprocess so that peak memory
 is that case's own: on CPU it is the peak resident set (getrusage ru_maxrss) minus the resident set
@@ -48,10 +49,17 @@ def _timed(fn, device: torch.device, repeats: int) -> list[float]:
     return times
 
 
-def matmul_gflops(device: torch.device, n: int = 2048, repeats: int = 5) -> float:
-    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+def matmul_gflops(device: torch.device, n: int = 2048, repeats: int = 5, dtype: torch.dtype = torch.float32) -> float:
+    a, b = torch.randn(n, n, device=device).to(dtype), torch.randn(n, n, device=device).to(dtype)
     a @ b
     return 2 * n**3 / min(_timed(lambda: a @ b, device, repeats)) / 1e9
+
+
+def matmul_seconds(device: torch.device, n: int = 2048, repeats: int = 3) -> float:
+    """Median seconds of one n^3 float32 matmul (the unit of this benchmark's relative times)."""
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+    a @ b
+    return statistics.median(_timed(lambda: a @ b, device, repeats))
 
 
 def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon: int):
@@ -73,7 +81,7 @@ def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon
     return FlowClip(scene=scene, robot=robot, domain="sim", clip_id="bench")
 
 
-def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats: int, bf16: bool) -> dict:
+def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats: int, precision: str) -> dict:
     """One forward case, measured in this process."""
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -85,7 +93,7 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
     torch.manual_seed(0)
     dev = torch.device(device)
     cfg = model_preset(preset)
-    wm = WorldModel(PointWorldModel(cfg), device=dev, bf16=bf16)
+    wm = WorldModel(PointWorldModel(cfg), device=dev, precision=precision)
     batch = collate_clips([make_clip(np.random.default_rng(0), num_points, num_robot, cfg.horizon)]).to(dev)
     # Baseline before the first forward: the allocator keeps freed pages, so a later baseline would
     # already hold the forward's peak.
@@ -105,15 +113,20 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
         resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0  # fmt: skip
     med = statistics.median(times)
     return {
-        "preset": preset, "params": count_parameters(wm.model), "scene_points": num_points,
+        "preset": preset, "precision": precision, "params": count_parameters(wm.model), "scene_points": num_points,
         "robot_points": num_robot * (cfg.horizon + 1), "latency_ms_median": 1e3 * med,
         "latency_ms_min": 1e3 * min(times), "features_ms_median": 1e3 * statistics.median(feature_times),
         "peak_memory_mb": peak / 2**20, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
     }  # fmt: skip
 
 
-def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], device: str, bf16: bool) -> list[dict]:
-    """Throughput of WorldModel.predict with K candidate robot motions for one scene."""
+def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], device: str, precision: str,
+                max_batch: int, repeats: int = 1) -> list[dict]:  # fmt: skip
+    """Throughput of WorldModel.predict with K candidate robot motions for one scene (max_batch per forward).
+
+    Wall and process CPU seconds (the median of `repeats` calls after a warm-up call with the same K), each
+    also in units of a 2048^3 float32 matmul timed right before.
+    """
     import dataclasses
 
     from pointworld.config import model_preset
@@ -124,15 +137,25 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
     cfg = model_preset(preset)
     clip = make_clip(np.random.default_rng(1), num_points, num_robot, cfg.horizon)
     rows = []
+    wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch)
     for k in ks:
-        wm = WorldModel(PointWorldModel(cfg), device=device, bf16=bf16, max_batch=k)
         flows = [dataclasses.replace(clip.robot, positions=clip.robot.positions + np.float32(0.002 * i))
                  for i in range(k)]  # fmt: skip
-        wm.predict(clip.scene, flows[:1])
-        t = time.perf_counter()
-        wm.predict(clip.scene, flows)
-        dt = time.perf_counter() - t
-        rows.append({"preset": preset, "K": k, "scene_points": num_points, "seconds": dt, "candidates_per_s": k / dt})
+        wm.predict(clip.scene, flows[: min(k, max_batch)])  # warm-up at this batch size
+        mm = matmul_seconds(torch.device(device))
+        wall, cpu = [], []
+        for _ in range(repeats):
+            t, c = time.perf_counter(), time.process_time()
+            wm.predict(clip.scene, flows)
+            wall.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
+        dt, dc = statistics.median(wall), statistics.median(cpu)
+        rows.append({
+            "preset": preset, "precision": precision, "K": k, "max_batch": max_batch, "scene_points": num_points,
+            "robot_points_per_step": num_robot, "seconds": dt, "cpu_seconds": dc, "candidates_per_s": k / dt,
+            "candidates_per_cpu_s": k / dc, "matmul_fp32_s": mm, "units_per_candidate": dt / k / mm,
+        })  # fmt: skip
+        print(f"batched {precision} K={k}: {k / dt:.1f} candidates/s ({k / dc:.1f} per CPU s)", file=sys.stderr)
     return rows
 
 
@@ -141,11 +164,15 @@ def main() -> None:
     ap.add_argument("--presets", default="tiny,small")
     ap.add_argument("--points", default="1000,3000,12000")
     ap.add_argument("--robot-points", type=int, default=500, help="robot points per step")
-    ap.add_argument("--ks", default="1,16,64")
+    ap.add_argument("--ks", default="1,16,64,256")
+    ap.add_argument("--max-batch", type=int, default=64, help="candidates per forward in the batched-K runs")
+    ap.add_argument("--batched-repeats", type=int, default=3)
+    ap.add_argument("--skip-forward", action="store_true", help="only the batched-K throughput")
     ap.add_argument("--batched-preset", default="tiny")
     ap.add_argument("--batched-points", type=int, default=1000)
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--bf16", action="store_true", help="bf16 autocast (CUDA only)")
+    ap.add_argument("--precision", default="fp32", help="fp32, bf16 or auto (pointworld.model.precision)")
+    ap.add_argument("--bf16", action="store_true", help="same as --precision bf16")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument(
         "--threads", type=int, default=1, help="torch threads (1 by default: on a shared 2-core machine, "
@@ -154,22 +181,27 @@ def main() -> None:
     ap.add_argument("--case", help=argparse.SUPPRESS)  # internal: one case in a subprocess
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    from pointworld.model.precision import resolve_precision
+
+    precision = resolve_precision("bf16" if args.bf16 else args.precision, args.device)
     if args.case:
         preset, n = args.case.split(":")
-        print(json.dumps(run_case(preset, int(n), args.robot_points, args.device, args.repeats, args.bf16)))
+        print(json.dumps(run_case(preset, int(n), args.robot_points, args.device, args.repeats, precision)))
         return
     result = {
         "device": args.device,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
+        "precision": precision,
         "matmul_2048_gflops_per_s": matmul_gflops(torch.device(args.device)),
+        "matmul_2048_bf16_gflops_per_s": matmul_gflops(torch.device(args.device), dtype=torch.bfloat16),
         "forward": [],
     }
-    for preset in args.presets.split(","):
+    for preset in ([] if args.skip_forward else args.presets.split(",")):
         for n in args.points.split(","):
             cmd = [sys.executable, __file__, "--case", f"{preset}:{n}", "--robot-points", str(args.robot_points),
                    "--device", args.device, "--repeats", str(args.repeats), "--threads", str(args.threads)]  # fmt: skip
-            cmd += ["--bf16"] if args.bf16 else []
+            cmd += ["--precision", precision]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             row = json.loads(out.strip().splitlines()[-1])
             row["fraction_of_matmul"] = row["gflops_per_s"] / result["matmul_2048_gflops_per_s"]
@@ -177,7 +209,7 @@ def main() -> None:
             print(f"{preset} N={n}: {row['latency_ms_median']:.0f} ms", file=sys.stderr)
     ks = [int(k) for k in args.ks.split(",") if k]
     result["batched_k"] = run_batched(args.batched_preset, args.batched_points, args.robot_points, ks,
-                                      args.device, args.bf16)  # fmt: skip
+                                      args.device, precision, args.max_batch, args.batched_repeats)  # fmt: skip
     # matmul again at the end: the machine is shared, so the reference brackets the run
     result["matmul_2048_gflops_per_s_end"] = matmul_gflops(torch.device(args.device))
     json.dump(result, sys.stdout, indent=1)

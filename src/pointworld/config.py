@@ -111,6 +111,8 @@ class TrainConfig:
     """Seed of model initialisation, data order and domain sampling."""
     amp: bool = True
     """bf16 autocast when training on a GPU (ignored on CPU)."""
+    precision: str = "fp32"
+    """'fp32', or 'bf16' autocast on any device (a CPU needs AMX or AVX-512 BF16); with 'fp32' GPUs follow `amp`."""
     num_workers: int = 0
     """DataLoader worker processes per training process."""
     log_every: int = 10

@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--move-threshold", type=float, default=d.move_threshold)
     p.add_argument("--gripper-radius", type=float, default=d.gripper_follow_radius)
     p.add_argument("--device", choices=("cpu", "cuda"), default=None)
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
+                   help="bf16 autocast of the learned models' forwards (a CPU needs AMX / AVX-512 BF16); auto = bf16 "
+                        "where supported")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_eval)
 
@@ -150,8 +153,15 @@ def run_eval(args: argparse.Namespace) -> int:
     preprocess = run_preprocess_config(train_config)
     expert_filter = _expert_filter(args, cfg, device, preprocess)
 
-    results = evaluate_models(models, _clips(args, preprocess), cfg, device, max_clips=args.max_clips,
-                              expert_filter=expert_filter, strategies=strategies)
+    from pointworld.model.precision import autocast, resolve_precision
+
+    try:
+        precision = resolve_precision(getattr(args, "precision", "fp32"), device)
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None
+    with autocast(precision, device):  # the model's outputs (and so the metrics) stay float32
+        results = evaluate_models(models, _clips(args, preprocess), cfg, device, max_clips=args.max_clips,
+                                  expert_filter=expert_filter, strategies=strategies)
     if next(iter(results.values()))["num_clips"] == 0:
         raise ValueError(f"--data {args.data}: no evaluation clips (make some with `pointworld sim generate`)")
     out: dict[str, Any] = {"data": str(args.data), **info}
@@ -162,6 +172,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.num_cameras is not None:
         out["num_cameras"] = args.num_cameras
     out["preprocess"] = {"voxel_size": preprocess.voxel_size, "max_scene_points": preprocess.max_scene_points}
+    out["precision"] = precision
     out["baselines"] = results
     emit(out, args.json)
     return 0

@@ -75,10 +75,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="warm start a fresh run from this checkpoint (file or run folder); see train.warm_start")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
     p.add_argument("--no-amp", action="store_true", help="disable bf16 autocast on GPU")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                   help="bf16: autocast on CPU too (needs AMX / AVX-512 BF16; measured no faster than fp32 for "
+                        "training on one thread, see benchmarks/ptv3.py)")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run_train)
+
+
+def _precision(args: argparse.Namespace) -> str:
+    """--precision checked against the training device (ValueError naming the missing CPU feature)."""
+    import torch
+
+    from pointworld.model.precision import resolve_precision
+
+    device = getattr(args, "device", None) or ("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        return resolve_precision(getattr(args, "precision", "fp32"), device)
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None
 
 
 def _config(args: argparse.Namespace) -> TrainConfig:
@@ -107,6 +123,7 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         model=args.model, preset=args.preset, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, warmup_steps=args.warmup_steps,
         domain_weights=tuple(args.domain_weights or ()), seed=args.seed, amp=not args.no_amp,
+        precision=_precision(args),
         num_workers=args.workers, log_every=args.log_every, checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints, eval_every=args.eval_every, eval_max_clips=args.eval_max_clips,
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,

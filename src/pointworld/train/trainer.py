@@ -58,7 +58,7 @@ from pointworld.types import FlowClip
 # TrainConfig fields that may change between a run and its resumption (bookkeeping, not optimisation).
 RESUMABLE_CHANGES = frozenset(
     {"steps", "log_every", "checkpoint_every", "keep_checkpoints", "eval_every", "eval_max_clips", "num_workers",
-     "normalization_clips"}
+     "normalization_clips", "precision"}
 )
 LOG_COLUMNS = ("step", "loss", "huber", "log_var", "sim_log_var", "supervised", "lr", "grad_norm", "clips_per_s",
                "elapsed_s")
@@ -278,7 +278,7 @@ class Trainer:
         # the whole global batch, or W processes would not train as one (DDP equivalence).
         torch.manual_seed(cfg.seed * 1_000_003 + self.step * 7919)
         batch = collate_clips(self.data.next_clips(self.local_batch)).to(self.info.device, non_blocking=True)
-        use_amp = cfg.amp and self.info.device.type == "cuda"
+        use_amp = (cfg.amp and self.info.device.type == "cuda") or cfg.precision == "bf16"
         with torch.autocast(device_type=self.info.device.type, dtype=torch.bfloat16, enabled=use_amp):
             positions, log_var = rollout_forward(self.ddp, batch, cfg.rollout, self.step, cfg.self_feeding_warmup)
         loss, parts = pointworld_loss(positions, log_var, batch, cfg.loss)
