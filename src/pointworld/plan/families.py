@@ -56,7 +56,10 @@ SETTLE_SECONDS = 0.5
 MAX_ATTEMPTS = 30
 """Configurations drawn per index before giving up on finding a feasible one."""
 OVERSHOOT = 0.01
-"""close_drawer: task-point targets lie this far (metres) past closed (the slide's stop holds the drawer at 0)."""
+DRAWER_CLOSED = 0.012
+"""close_drawer: slide value (m) at which the drawer front meets the cabinet (sim.objects.add_drawer's front
+panel is wider than the opening and stops 2 x its 6 mm wall thickness short of the slide's zero)."""
+"""close_drawer: task-point targets lie this far (metres) past closed (the cabinet stops the drawer there)."""
 
 
 @dataclass
@@ -86,9 +89,20 @@ def _top_down(pos, yaw: float) -> np.ndarray:
     return _pose(pos, top_down_quat(yaw))
 
 
+FLEX_BIT = 2
+"""Collision bit of deformables and of the invisible floor plane they rest on (see _spec)."""
+
+
 def _spec(rng: np.random.Generator, flex_xml: str = "") -> mujoco.MjSpec:
+    """Scene spec with the table; with deformables also an invisible plane on the table top that only they
+    collide with (flex-plane contacts cost a fifth of flex-box ones), and the CG solver."""
     spec = base_spec(flex_xml)
     add_table(spec, rng)
+    if flex_xml:
+        # CG instead of Newton: with the flex's ~100 extra dofs Newton's dense factorisation costs twice as much.
+        spec.option.solver = mujoco.mjtSolver.mjSOL_CG
+        spec.worldbody.add_geom(name="flex_floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.4, 0.45, 0.01],
+                                contype=FLEX_BIT, conaffinity=FLEX_BIT, group=3, rgba=[0, 0, 0, 0])
     return spec
 
 
@@ -131,41 +145,41 @@ def _close_drawer(rng: np.random.Generator) -> Layout:
     yaw = float(rng.uniform(-0.3, 0.3))
     info = objects.add_drawer(spec, "drawer", xy, yaw, rng)
     travel = info.extra["travel"]
-    opening = float(rng.uniform(0.55, 0.85) * travel)
+    # add_drawer's front panel overlaps the shell's walls: it stops 2 x 6 mm short of the slide's zero.
+    closed = DRAWER_CLOSED
+    opening = float(closed + rng.uniform(0.55, 0.85) * (travel - closed))
     info.extra["qpos0"] = opening
     open_dir = np.asarray(info.extra["open_dir"])
     # The handle's world position at this opening (add_drawer's handle is for its own sampled opening).
     R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
     front = np.r_[xy + R @ np.array([info.extra["front_x"] - opening, 0.0]), info.extra["handle"][2]]
     start = _top_down(front + 0.07 * open_dir, yaw + math.pi / 2)
-    goal = _top_down(front - opening * open_dir + 0.01 * open_dir, yaw + math.pi / 2)
+    goal = _top_down(front - (opening - closed) * open_dir + 0.01 * open_dir, yaw + math.pi / 2)
     # The targets lie OVERSHOOT past closed, so the task cost keeps pulling until the drawer meets its stop.
     task = {"select": {"object": "drawer"},
-            "target": {"transform": {"translation": (-(opening + OVERSHOOT) * open_dir).tolist(),
+            "target": {"transform": {"translation": (-(opening - closed + OVERSHOOT) * open_dir).tolist(),
                                      "rotation_rpy": [0, 0, 0],
                                      "about": "centroid"}},
             "gripper": {"openness": 0.0, "pregrasp": None},
-            "success": {"kind": "joint_within", "joint": "drawer_slide", "target": 0.0, "threshold": 0.01}}
-    return Layout(spec, [info], start, 0.0, task, dict(opening=opening), needed=[goal])
+            "success": {"kind": "joint_within", "joint": "drawer_slide", "target": closed, "threshold": 0.01}}
+    return Layout(spec, [info], start, 0.0, task, dict(opening=opening, closed=closed), needed=[goal])
 
 
 def _add_swing_door(spec: mujoco.MjSpec, xy: np.ndarray, yaw: float, width: float, height: float,
                     start_angle: float, rng: np.random.Generator) -> ObjectInfo:
-    """A door frame (two posts and a lintel) whose panel swings on a vertical hinge at the frame's +y post,
-    opening away from the robot (towards +x of the frame) as pushed; angle 0 = closed in the frame."""
+    """A door panel on a vertical hinge at a post (no lintel or far post, so the gripper can follow the door
+    through), opening away from the robot (towards +x of the frame) as pushed; angle 0 = closed in the frame."""
     t = 0.008
     frame = spec.worldbody.add_body(name="door_frame", pos=[float(xy[0]), float(xy[1]), 0.0],
                                     quat=objects.yaw_quat(yaw))
     shell = random_rgba(rng)
-    for s, name in ((1, "post_l"), (-1, "post_r")):
-        frame.add_geom(name=f"door_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[t, t, height / 2 + t],
-                       pos=[0, s * (width / 2 + t + 0.003), height / 2 + t], rgba=shell)
-    frame.add_geom(name="door_lintel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[t, width / 2 + 2 * t + 0.003, t],
-                   pos=[0, 0, height + 2 * t + 0.002], rgba=shell)
+    frame.add_geom(name="door_post", type=mujoco.mjtGeom.mjGEOM_BOX, size=[t, t, height / 2 + t],
+                   pos=[0, width / 2 + t + 0.003, height / 2 + t], rgba=shell)
     door = frame.add_body(name="door", pos=[0, width / 2, 0.004])
     # Hinge axis +z at the +y edge: positive angles swing the free (-y) edge towards +x, away from the robot.
     door.add_joint(name="door_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[0, 1.6],
                    damping=[float(rng.uniform(0.01, 0.04)), 0, 0], frictionloss=float(rng.uniform(0.002, 0.01)))
+    spec.add_exclude(bodyname1="door_frame", bodyname2="door")  # the panel's edge brushes its hinge post
     door.add_geom(name="door_panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.005, width / 2, height / 2],
                   pos=[0, -width / 2, height / 2], rgba=random_rgba(rng), density=400)
     info = ObjectInfo("door", "articulated", "swing_door", np.r_[xy, height / 2], height / 2, width, False)
@@ -193,7 +207,7 @@ def _open_door(rng: np.random.Generator) -> Layout:
     info = _add_swing_door(spec, xy, yaw, width, height, angle0, rng)
     z = min(0.05, height / 2)
     # Push near the free edge from the robot side; the goal is where that spot is once opened by 0.6 rad.
-    along = 0.8 * width
+    along = 0.6 * width
     start = _top_down(np.r_[_door_point(xy, yaw, width, angle0, along, 0.05), z], yaw + angle0)
     goal = _top_down(np.r_[_door_point(xy, yaw, width, angle0 + 0.6, along, 0.02), z], yaw + angle0 + 0.6)
     hinge = np.r_[np.asarray(xy) + np.array([-math.sin(yaw), math.cos(yaw)]) * width / 2, 0.0]
@@ -213,7 +227,8 @@ def _fold_cloth(rng: np.random.Generator) -> Layout:
            f'pos="{centre[0]} {centre[1]} 0.004" euler="0 0 {yaw}" radius="0.003" dim="2" mass="0.05" '
            f'rgba="{" ".join(map(str, random_rgba(rng)))}">'
            f'<edge equality="true" damping="0.01"/>'
-           f'<contact selfcollide="none" condim="3" solref="0.01 1" contype="2" conaffinity="1"/></flexcomp>')
+           f'<contact selfcollide="none" condim="3" solref="0.01 1" contype="{FLEX_BIT}" '
+           f'conaffinity="{FLEX_BIT}"/></flexcomp>')
     spec = _spec(rng, xml)
     c, s = math.cos(yaw), math.sin(yaw)
     R = np.array([[c, -s], [s, c]])
@@ -254,7 +269,8 @@ def _place_soft(rng: np.random.Generator) -> Layout:
            f'rgba="{" ".join(map(str, random_rgba(rng)))}">'
            f'<edge equality="false" damping="0.05"/>'
            f'<elasticity young="{rng.uniform(8e3, 1.5e4)}" poisson="0.2" damping="0.01"/>'
-           f'<contact selfcollide="none" condim="3" solref="0.01 1" contype="2" conaffinity="1"/></flexcomp>')
+           f'<contact selfcollide="none" condim="3" solref="0.01 1" contype="{FLEX_BIT}" '
+           f'conaffinity="{FLEX_BIT}"/></flexcomp>')
     spec = _spec(rng, xml)
     info = ObjectInfo("soft", "deformable", "soft", np.r_[xy, z + edge], edge, edge * 1.5, True,
                       dict(half_size=edge))
@@ -338,8 +354,6 @@ def _compile(layout: Layout, rng: np.random.Generator, family: str) -> ArmEnv:
     for o in layout.infos:
         if o.kind == "articulated":
             data.qpos[model.joint(o.extra["joint"]).qposadr[0]] = o.extra["qpos0"]
-    if layout.grasp is not None and layout.grasp["kind"] == "connect":
-        _gripper_contype(env, 4)
     return env
 
 
