@@ -140,3 +140,16 @@ def test_bf16_vit_stays_within_the_release_default_settings_spread(model):
         model.vit_dtype = None
     err = (out["pred_norm"] - reference()["unique_voxel/out/pred_norm"]).abs().max().item()
     assert 10 * DEEP < err < 1e-2
+
+
+def test_batch_of_two_clips_matches_the_release_batch(model):
+    """The release's collated B=2 batch: one grid origin for both clips, so not the B=1 result."""
+    ref = reference()
+    with torch.no_grad():
+        outs = model.forward_batch([clip_inputs("clip0"), clip_inputs("clip1")])
+    for b, clip in enumerate(("clip0", "clip1")):
+        n = outs[b]["pred_norm"].shape[1]
+        _close(f"batch2 pred_norm {clip}", outs[b]["pred_norm"], ref["batch2/pred_norm"][b, :, :n], DEEP)
+        _close(f"batch2 log_var {clip}", outs[b]["log_var"], ref["batch2/log_var"][b, :, :n], DEEP)
+        assert not bool(ref["batch2/scene_exists"][b, n:].any())  # the rest is the release's padding
+        assert (outs[b]["pred_norm"] - ref[f"{clip}/out/pred_norm"]).abs().max() > 0.1

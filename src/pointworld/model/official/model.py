@@ -13,8 +13,8 @@ Data flow (N scene points, R robot points per frame, T = H + 1 frames, V views, 
   (normalised) and H log-variances; frame 0 is zero;
 - outputs: positions = x0 + displacement * sqrt(var[t]) + mean[t] (the per-step statistics; frame 0's
   mean need not be zero).
-Batching clips changes the release's result (its grid origin is the batch minimum), so a forward takes
-one clip, as the release's B=1 evaluation does.
+Batching clips changes the release's result (its grid origin is the batch minimum): `forward` takes one
+clip (the release's B=1 evaluation), `forward_batch` several (the release's collated batch).
 """
 
 from __future__ import annotations
@@ -165,11 +165,12 @@ class OfficialPointWorld(nn.Module):
             capture.update(robot_features_norm=raw, robot_feat=out)
         return out
 
-    def run_backbone(self, coord: torch.Tensor, feat: torch.Tensor, capture: dict | None) -> torch.Tensor:
-        """(M, 3) coordinates and (M, C) tokens of one clip -> (M, C) backbone features."""
-        level = official_level(
-            grid_coordinates(coord, self.cfg.grid_size), coord.new_zeros(coord.shape[0], dtype=torch.long), 1
-        )
+    def run_backbone(self, coord: torch.Tensor, feat: torch.Tensor, batch: torch.Tensor, num_clips: int,
+                     capture: dict | None) -> torch.Tensor:  # fmt: skip
+        """(M, 3) coordinates, (M, C) tokens and (M,) clip index (clips contiguous) -> (M, C) features.
+
+        The grid origin is the minimum over all clips of the batch, as in the release."""
+        level = official_level(grid_coordinates(coord, self.cfg.grid_size), batch, num_clips)
         feat = F.gelu(self.stem_norm(self.stem_linear(feat)))
         if capture is None:
             return self.backbone(feat, level)
@@ -202,24 +203,52 @@ class OfficialPointWorld(nn.Module):
         capture: dict | None = None,
         image_features: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> dict[str, torch.Tensor]:
-        """capture: a dict to receive the intermediate tensors (names as in the fixture's mid/ group);
+        """One clip (the release's B=1 result).
+
+        capture: a dict to receive the intermediate tensors (names as in the fixture's mid/ group);
         image_features: precomputed (point_image_features' first two results) to skip the ViT, e.g. when a
         planner scores many robot motions on one captured scene."""
-        if not isinstance(x, OfficialInputs):
-            raise ValueError(
-                f"inputs: the released model takes OfficialInputs (points, features and camera images of one clip), "
-                f"got {type(x).__name__}; evaluate it with `pointworld eval --checkpoint CONVERTED --data SHARDS`"
-            )
-        validate_inputs(x, self.cfg)
+        return self.forward_batch([x], capture, None if image_features is None else [image_features])[0]
+
+    def forward_batch(
+        self,
+        clips: list[OfficialInputs],
+        capture: dict | None = None,
+        image_features: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+    ) -> list[dict[str, torch.Tensor]]:
+        """Several clips in one backbone pass, as the release's collated batch (its results depend on the
+        batch: one grid origin for all clips). Returns one dict per clip: pred_norm (T, N, 3), log_var
+        (T, N, 1), scene_flows (T, N, 3)."""
+        for x in clips:
+            if not isinstance(x, OfficialInputs):
+                raise ValueError(
+                    f"inputs: the released model takes OfficialInputs (points, features and camera images of one "
+                    f"clip), got {type(x).__name__}; evaluate it with `pointworld eval --checkpoint CONVERTED`"
+                )
+            validate_inputs(x, self.cfg)
+        coords, feats, index, tokens = [], [], [], []
+        for b, x in enumerate(clips):
+            d = self.domain_index(x.domain)
+            T, R = x.robot_flows.shape[:2]
+            pre = image_features[b] if image_features is not None else None
+            scene_tok = self.encode_scene(x, d, capture, pre)  # (N, C)
+            robot_tok = self.encode_robot(x, d, capture)  # (T, R, C)
+            exists = torch.cat([x.scene_exists, x.robot_exists.reshape(-1)])  # (N + T R,)
+            coords.append(torch.cat([x.scene_coord0, x.robot_flows.reshape(T * R, 3)])[exists])
+            feats.append(torch.cat([scene_tok, robot_tok.reshape(T * R, -1)])[exists])
+            index.append(torch.full((int(exists.sum()),), b, dtype=torch.long))
+            tokens.append(scene_tok)
+        out = self.run_backbone(torch.cat(coords), torch.cat(feats), torch.cat(index), len(clips), capture)
+        results, start = [], 0
+        for x, scene_tok, c in zip(clips, tokens, coords):
+            results.append(self._heads(x, scene_tok, out[start : start + c.shape[0]], capture))
+            start += c.shape[0]
+        return results
+
+    def _heads(self, x: OfficialInputs, scene_tok: torch.Tensor, out: torch.Tensor, capture: dict | None) -> dict:
+        """One clip's outputs from its backbone rows `out` (existing scene points, then robot points)."""
         d = self.domain_index(x.domain)
-        T, R = x.robot_flows.shape[:2]
         n = x.scene_coord0.shape[0]
-        scene_tok = self.encode_scene(x, d, capture, image_features)  # (N, C)
-        robot_tok = self.encode_robot(x, d, capture)  # (T, R, C)
-        exists = torch.cat([x.scene_exists, x.robot_exists.reshape(-1)])  # (N + T R,)
-        coord = torch.cat([x.scene_coord0, x.robot_flows.reshape(T * R, 3)])[exists]
-        feat = torch.cat([scene_tok, robot_tok.reshape(T * R, -1)])[exists]
-        out = self.run_backbone(coord, feat, capture)
         n_scene = int(x.scene_exists.sum())
         scene_out = out.new_zeros(n, out.shape[1])
         scene_out[x.scene_exists] = out[:n_scene]
