@@ -63,3 +63,20 @@ def test_browser_renders_scene_and_robot(server, sim_shards, browser, tmp_path):
     # the table's RGB colours (sand) fill a good part of the canvas
     table = viewer.view.colors[np.argsort(viewer.view.flows[0, :, 2])[: MAX_POINTS // 2]].mean(0)
     assert count_near(pixels, tuple(int(v) for v in table), tol=30) > 2000
+
+
+def test_exported_page_opens_offline_in_a_browser(server, sim_shards, browser, tmp_path):
+    from pointworld.viz.export import export_view, read_recording
+
+    viewer = DataViewer(server, ShardIndex(sim_shards), max_points=MAX_POINTS, point_size=0.008)
+    viewer.set_step(5)
+    page = export_view(server, tmp_path / "view.html")  # the scene as it is now, no timeline
+    server.stop()  # nothing is served any more: the page must bring everything with it
+    text = page.read_text()
+    assert "https://" not in text and "http://127.0.0.1" not in text  # nothing fetched from anywhere
+    recording = read_recording(page)
+    names = {m.get("name") for _, m in recording["messages"]}
+    assert {"/scene/visible", "/robot", "/cameras/head"} <= names and recording["duration"] == 0.0
+    png = screenshot(page.as_uri(), tmp_path / "page.png", size=(800, 600),
+                     check=lambda p: count_near(load_png(p), ROBOT_COLOR, tol=35) > 30)  # fmt: skip
+    assert count_near(load_png(png), ROBOT_COLOR, tol=35) > 30

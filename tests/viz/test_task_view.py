@@ -100,3 +100,7 @@ def test_cli_task_view_on_a_captured_clip(sim_shards, tmp_path, capsys):
     assert "--plan" in capsys.readouterr().err
     assert main(["view", "task", "--dynamics", "magic", "--screenshot", str(png)]) == 2
     assert not png.exists()
+    bad = tmp_path / "bad_task.json"
+    bad.write_text('{"name": "x", "scene": {"family": "push_box"}, "select": {"objekt": "box"}}')
+    assert main(["view", "task", "--task", str(bad), "--port", "0"]) == 2
+    assert "select" in capsys.readouterr().err

@@ -138,7 +138,7 @@ class TaskViewer:
         objects = self.points[self.segmentation.labels >= 0]
         if len(objects):  # frame the things on the table, not the whole table
             lo, hi = objects.min(0), objects.max(0)
-            look_at_scene(self.server, (lo + hi) / 2, max(0.6, 1.5 * float((hi - lo).max())), (-1.0, -0.3, 0.9))
+            look_at_scene(self.server, (lo + hi) / 2, max(0.5, 1.5 * float((hi - lo).max())), (-0.7, -0.35, 1.2))
         else:
             look_at_scene(self.server, (self.points.min(0) + self.points.max(0)) / 2, extent, (-1.0, -0.3, 0.9))
         self._draw_scene()
@@ -328,7 +328,7 @@ class TaskViewer:
 
     def _draw_scene(self) -> None:
         self.scene_cloud = self.server.scene.add_point_cloud(
-            "/scene", self.points, self.scene_colors(), point_size=0.007, point_shape="circle",
+            "/scene", self.points, self.scene_colors(), point_size=0.006, point_shape="circle",
             point_shading="flat", precision="float32")  # fmt: skip
 
     def _draw_outcome(self, o) -> None:
