@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from pointworld.robots.assets import GRIPPER_TCP_OFFSET
-from pointworld.types import check_array
+from pointworld.types import RobotFlows, check_array
 
 
 @dataclass(frozen=True)
@@ -85,10 +85,8 @@ class CandidateFlows:
     openness: torch.Tensor
     gripper_index: torch.Tensor
 
-    def to_robot_flows(self) -> list:
+    def to_robot_flows(self) -> list[RobotFlows]:
         """The K candidates as pointworld.types.RobotFlows (what WorldModel.predict takes)."""
-        from pointworld.types import RobotFlows
-
         pos, nrm, opn = self.positions.numpy(), self.normals.numpy(), self.openness.numpy()
         gi = self.gripper_index.numpy()
         return [

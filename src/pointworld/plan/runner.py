@@ -209,15 +209,16 @@ def run_task(
 
 
 def _judge(env, task: Task, err: np.ndarray) -> tuple[bool, dict[str, Any]]:
-    """families.judge_success when the env is a benchmark env, else the task's points_within test on `err`."""
-    try:
+    """families.judge_success for a benchmark env (one made by families.make_env), else the task's
+    points_within test on the executed errors `err` (M,)."""
+    if getattr(env, "start_capture", None) is not None:
         from pointworld.plan.families import judge_success
-    except ImportError:  # pragma: no cover - the families module is part of the package
-        judge_success = None
-    if judge_success is not None and getattr(env, "start_capture", None) is not None:
+
         ok, measured = judge_success(env, task)
         return ok, {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in measured.items()}
     s = task.success
+    if s.kind != "points_within":
+        raise ValueError(f"success.kind: {s.kind!r} needs a benchmark env (pointworld.plan.families.make_env)")
     frac = float((err <= s.threshold_m).mean())
     return frac >= s.fraction, {"fraction_within": frac, "mean_error": float(err.mean())}
 
