@@ -195,3 +195,18 @@ def test_compact_records_are_checked_on_their_stored_bytes(tmp_path, capsys):
     assert damage.snapshot(folder) == before
     with pytest.raises(CorruptFileError, match=r"shard-000000\.tar: clip clip0: .*damaged compact member"):
         list(read_shard(folder / SHARD0))  # no digests: a shard read without its manifest
+
+
+@pytest.mark.parametrize("case", ["truncated listed shard", "another folder's manifest"])
+def test_resuming_a_writer_on_a_damaged_folder_deletes_nothing(folder, pristine, case):
+    """Resume removes shards the manifest does not list (a crash before the manifest update); with a damaged
+    or foreign manifest that would delete good shards, so the listed ones are checked first."""
+    (folder / "shard-000002.tar").write_bytes((folder / SHARD1).read_bytes())  # an unlisted shard, as a crash leaves
+    if case == "truncated listed shard":
+        damage.truncate(folder / SHARD1, 0.5)
+    else:
+        _swapped_manifest(folder, pristine / "other")
+    before = damage.snapshot(folder)
+    with pytest.raises(CorruptFileError, match="cannot resume"):
+        ShardWriter(folder, max_clips_per_shard=2)
+    assert damage.snapshot(folder) == before  # the unlisted shard and the manifest are untouched

@@ -725,8 +725,8 @@ class ShardWriter:
             if strays:
                 raise FileExistsError(f"{self.out_dir} holds shard files {strays[:3]} but no {MANIFEST_NAME}")
             self._shards, self.stats = [], {}
+        self._check_listed_shards()  # first: a damaged or foreign manifest must not get files deleted
         self._remove_leftovers()
-        self._check_listed_shards()
         self._ids: set[str] = {cid for s in self._shards for cid in s["clip_ids"]}
         self._open: _OpenShard | None = None
         self._closed = False
@@ -835,7 +835,9 @@ class ShardWriter:
         for entry in self._shards:
             path = self.out_dir / entry["file"]
             if not path.is_file():
-                raise ValueError(f"{path}: listed in the manifest but missing; cannot resume")
-            if path.stat().st_size != entry["bytes"]:
-                raise ValueError(f"{path}: size differs from the manifest (truncated?); run `pointworld data "
-                                 "verify` and remove the damaged shard's entry")
+                raise CorruptFileError(path, "listed in the manifest but missing; cannot resume (nothing was "
+                                       "changed): restore it, or write into a new folder")
+            size = path.stat().st_size
+            if size != entry["bytes"]:
+                raise CorruptFileError(path, f"size {size} bytes, the manifest says {entry['bytes']} (truncated?); "
+                                       "cannot resume (nothing was changed): restore it, or write into a new folder")
