@@ -52,6 +52,22 @@ def shard_rows(tmp: Path) -> list[str]:
             code, msg = _run(argv, tmp)
             kind = "manifest" if "manifest" in case else "shard"
             rows.append(_row(kind, case, f"{name} DIR", code, msg or "(summary printed)"))
+    from pointworld.data.shards import ShardWriter
+    from pointworld.errors import CorruptFileError
+
+    for case in ("truncated shard", "another folder's manifest"):  # what `sim generate` meets on resume
+        folder = tmp / "case"
+        shutil.rmtree(folder, ignore_errors=True)
+        shutil.copytree(tmp / "pristine" / "good", folder)
+        hurt = t.CASES[case][0]
+        hurt(folder, tmp / "pristine" / "other") if hurt is t._swapped_manifest else hurt(folder)
+        try:
+            ShardWriter(folder, max_clips_per_shard=2)
+            msg = "resumed"
+        except CorruptFileError as exc:
+            msg = f"CorruptFileError: {exc}".replace(str(tmp), "<tmp>")
+        kind = "manifest" if "manifest" in case else "shard"
+        rows.append(_row(kind, case, "ShardWriter resume (sim generate --out DIR)", "1", msg))
     return rows
 
 
