@@ -47,12 +47,14 @@ def test_decoded_points_are_what_the_official_loader_fed_the_model(clip):
     pt_idx = ref[f"{clip}/sel/scene_src_point"].numpy()
     cams = [rec.camera(s) for s in m["camera_order_serials"]]
     assert [c.scene_flows.shape[1] for c in cams] == m["camera_point_counts"]
-    pos = np.stack([cams[c].flows()[0, p] for c, p in zip(cam_idx, pt_idx)])
+    flows0 = [c.flows()[0] for c in cams]  # (N_cam, 3) per camera
+    pos = np.stack([flows0[c][p] for c, p in zip(cam_idx, pt_idx)])
     feat = ref[f"{clip}/in/scene_features_raw"].numpy()
     np.testing.assert_allclose(pos + shift, ref[f"{clip}/in/scene_coord0"].numpy(), atol=2e-6, rtol=0)
     colours = np.stack([cams[c].scene_colors[0, p] for c, p in zip(cam_idx, pt_idx)]).astype(np.float32) / 255
     np.testing.assert_array_equal(colours, feat[:, 3:6])
-    normals = np.stack([cams[c].normals()[0, p] for c, p in zip(cam_idx, pt_idx)])
+    normals0 = [c.normals()[0] for c in cams]
+    normals = np.stack([normals0[c][p] for c, p in zip(cam_idx, pt_idx)])
     np.testing.assert_array_equal(normals, feat[:, 6:9])
     np.testing.assert_array_equal(np.broadcast_to(rec.gripper_open.astype(np.float32), (len(pos), 11)), feat[:, 9:20])
     for c, cam in enumerate(cams):
