@@ -236,6 +236,9 @@ class ModelConfig:
     robot_follow_features: bool = False
     """Append to each scene point's features the motion of its nearest robot point at t = 0 over the H steps
     (data.features.robot_follow_displacements, 3H channels): the grasp/contact signal. False = Table 2 only."""
+    robot_follow_gate: bool = False
+    """Add g * (that nearest-robot-point motion) to each predicted displacement, g = sigmoid of a per-point,
+    per-step head output: a learned gripper_follow for grasped and carried points. False = the paper's head."""
 
 
 def _stages(depths, channels, heads, patch=256):

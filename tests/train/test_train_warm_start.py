@@ -58,3 +58,23 @@ def test_warm_start_widens_the_scene_inputs_and_keeps_the_function(rng, tmp_path
     # a model that differs elsewhere is refused, naming the parameter
     with pytest.raises(ValueError, match="init_from"):
         warm_start(PointWorldModel(fast_config(horizon=3, enc_channels=(16, 48))), path)
+
+
+def test_follow_gate_adds_the_gated_robot_motion_and_warm_starts_nearly_closed(rng, tmp_path):
+    cfg = fast_config(horizon=3, robot_follow_features=True)
+    torch.manual_seed(0)
+    old = PointWorldModel(cfg).eval()
+    path = tmp_path / "old.safetensors"
+    save_checkpoint(path, old.state_dict(), None, {"step": 1, "model": model_spec("pointworld", cfg)})
+    gated = PointWorldModel(dataclasses.replace(cfg, robot_follow_gate=True)).eval()
+    assert warm_start(gated, path)["added"] == ["gate_head.bias", "gate_head.weight"]
+    clip = random_flow_clip(rng, num_points=60, horizon=3)
+    batch = collate_clips([clip])
+    follow = robot_follow_displacements(batch).view(-1, 3, 3).permute(1, 0, 2)  # (H, N, 3)
+    with torch.no_grad():
+        base, _ = old(batch)
+        start, _ = gated(batch)
+        torch.testing.assert_close(start - base, torch.sigmoid(torch.tensor(-6.0)) * follow)
+        gated.gate_head.bias.fill_(50.0)  # fully open: every point moves with its nearest robot point on top
+        opened, _ = gated(batch)
+    torch.testing.assert_close(opened - base, follow, atol=1e-6, rtol=0)

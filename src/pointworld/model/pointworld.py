@@ -30,12 +30,22 @@ from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
 from pointworld.types import PackedBatch
 
 
-def _features(batch: PackedBatch, follow: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-    """Table 2 features: (sum N, 9 + 2T [+ 3H with `follow`]) scene, (T, sum R, 17) robot."""
+def _features(batch: PackedBatch, follow: bool | torch.Tensor = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Table 2 features: (sum N, 9 + 2T [+ 3H with `follow`]) scene, (T, sum R, 17) robot.
+
+    follow: True (compute robot_follow_displacements), its (sum N, 3H) result already computed, or False."""
     scene = scene_features(batch)
-    if follow:
-        scene = torch.cat([scene, robot_follow_displacements(batch)], dim=1)
+    if follow is True:
+        follow = robot_follow_displacements(batch)
+    if isinstance(follow, torch.Tensor):
+        scene = torch.cat([scene, follow], dim=1)
     return scene, robot_features(batch)
+
+
+GATE_INIT_BIAS = -6.0  # ModelConfig.robot_follow_gate starts nearly closed: sigmoid(-6) = 0.0025
+# The gate logit is GATE_GAIN x the head's output: Adam moves a weight by ~lr per step whatever its gradient,
+# so the gain lets a fine-tune of a few hundred steps open the gate from -6 to well above 0 where it should.
+GATE_GAIN = 10.0
 
 
 def scene_input_dim(cfg: ModelConfig) -> int:
@@ -114,6 +124,12 @@ class PointWorldModel(nn.Module):
         c = self.backbone.out_channels
         hidden = cfg.head_hidden or c
         self.head = nn.Sequential(nn.Linear(c, hidden), nn.GELU(), nn.Linear(hidden, 4 * cfg.horizon))
+        if cfg.robot_follow_gate:
+            # g = sigmoid(gate_head(feat)) per point and step; zero weights and a bias of -6 start it at 0.25 %,
+            # so a warm-started model begins within 0.25 % of the nearest robot point's motion of its old output.
+            self.gate_head = nn.Linear(c, cfg.horizon)
+            nn.init.zeros_(self.gate_head.weight)
+            nn.init.constant_(self.gate_head.bias, GATE_INIT_BIAS / GATE_GAIN)
 
     # ------------------------------------------------------------------------------------------
     def embed_scene(self, scene_feat: torch.Tensor, image_feat: torch.Tensor | None) -> torch.Tensor:
@@ -137,7 +153,8 @@ class PointWorldModel(nn.Module):
                     f"scene_features: encoder {cfg.encoder!r} needs (sum N, {self.image_dim}) 2D features, got "
                     f"{got}; fill them with pointworld.model.encoders.fill_scene_features"
                 )
-        scene_feat, robot_feat = _features(batch, cfg.robot_follow_features)
+        follow = robot_follow_displacements(batch) if cfg.robot_follow_features or cfg.robot_follow_gate else None
+        scene_feat, robot_feat = _features(batch, follow if cfg.robot_follow_features else False)
         T, r = batch.robot_positions.shape[:2]
         n = batch.scene_points.shape[0]
         scene_tok = self.embed_scene(scene_feat, image_feat)
@@ -149,6 +166,9 @@ class PointWorldModel(nn.Module):
         feat = self.backbone(tokens, level)[:n]  # scene points only
         out = self.head(feat).to(batch.scene_points.dtype).view(n, H, 4)  # float32 outputs (and loss) under autocast
         displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
+        if cfg.robot_follow_gate:  # a learned gripper_follow: carried points copy their robot point's motion
+            gate = torch.sigmoid(GATE_GAIN * self.gate_head(feat).to(displacement.dtype)).T  # (H, N)
+            displacement = displacement + gate[..., None] * follow.view(n, H, 3).permute(1, 0, 2)
         log_variance = out[..., 3].T.contiguous()  # (H, N)
         return batch.scene_points[None] + displacement, log_variance
 

@@ -71,6 +71,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "ground-truth displacements)")
     p.add_argument("--robot-follow-features", action="store_true",
                    help="PointWorld: add each scene point's nearest-robot-point motion to its inputs (grasp signal)")
+    p.add_argument("--robot-follow-gate", action="store_true",
+                   help="PointWorld: add a learned gate times that motion to the predicted displacement")
     p.add_argument("--init-from", default=None,
                    help="warm start a fresh run from this checkpoint (file or run folder); see train.warm_start")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
@@ -179,13 +181,14 @@ def run_train(args: argparse.Namespace) -> int:
             raise ValueError("--gbnd-hidden/--gbnd-rounds: must be at least 1")
         model_cfg = GBNDConfig(hidden=args.gbnd_hidden, rounds=args.gbnd_rounds,
                                horizon=horizon if cfg.rollout == "chunked" else 1)
-    if args.robot_follow_features:
+    if args.robot_follow_features or args.robot_follow_gate:
         if cfg.model != "pointworld":
-            raise ValueError("--robot-follow-features: only the pointworld model takes it")
+            raise ValueError("--robot-follow-features/--robot-follow-gate: only the pointworld model takes them")
         from pointworld.train.models import default_model_config
 
         base = default_model_config("pointworld", cfg.preset, horizon if cfg.rollout == "chunked" else 1)
-        model_cfg = dataclasses.replace(base, robot_follow_features=True)
+        model_cfg = dataclasses.replace(base, robot_follow_features=args.robot_follow_features,
+                                        robot_follow_gate=args.robot_follow_gate)
     if args.init_from and not Path(args.init_from).exists():
         raise FileNotFoundError(f"--init-from: no such checkpoint file or run folder {args.init_from}")
     trainer = Trainer(cfg, args.out, sources, eval_clips=eval_clips, model_cfg=model_cfg, horizon=horizon,
