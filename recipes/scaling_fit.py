@@ -62,6 +62,8 @@ def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
         ax.plot(grid, 1000 * (fit["intercept"] + fit["slope"] * np.log10(grid)), "--", color="tab:orange",
                 label=f"slope {1000 * fit['slope']:.2f} mm / 10x, R² {fit['r2']:.2f}")
         ax.set_xscale("log")
+        ax.minorticks_off()
+        ax.set_xticks(x, [f"{v / 1e6:.2f}M" if v >= 1e5 else f"{v:g}" for v in x])
         ax.set_xlabel(label)
         ax.set_ylabel("l2_moved (mm)")
         ax.legend(fontsize=8)
