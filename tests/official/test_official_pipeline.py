@@ -71,3 +71,19 @@ def test_eval_and_loader_take_a_converted_checkpoint(tmp_path, capsys):
     assert out["model"] == "official" and out["num_clips"] == 2
     assert out["l2"] > out["baselines"]["zero_motion"]["l2"]  # random weights lose to standing still
     assert cli_main(["eval", "--checkpoint", str(conv), "--data", str(SHARD), "--baselines", "zero_motion"]) == 2
+
+
+def test_evaluate_official_on_our_shards(tmp_path):
+    """Our shard folders with DROID-robot clips go through the same path (exported in memory)."""
+    from pointworld.data.official_shards import to_raw_clip
+    from pointworld.data.shards import ShardWriter
+    from pointworld.model.official.evaluate import evaluate_official
+
+    with ShardWriter(tmp_path / "ours") as writer:
+        for rec in read_official_shard(SHARD):
+            writer.write(to_raw_clip(rec))
+    conv = convert_checkpoint(CHECKPOINT, tmp_path / "conv")
+    ours = evaluate_official(conv, tmp_path / "ours", max_clips=1)
+    released = evaluate_official(conv, SHARD, max_clips=1)
+    assert ours["model"]["num_clips"] == 1
+    assert ours["model"]["l2"] == pytest.approx(released["model"]["l2"], rel=1e-6)  # the same clip either way
