@@ -53,3 +53,20 @@ def test_dynamics_scores_candidates(model):
     assert np.abs(out[0] - out[1]).max() > 1e-4 and dyn.calls == 1
     with pytest.raises(ValueError, match="views"):
         official_window_fn(model, [])
+
+
+def test_plan_builds_the_official_dynamics_from_a_converted_checkpoint(tmp_path):
+    from types import SimpleNamespace
+
+    from pointworld.plan.commands import load_planning_model
+    from pointworld.plan.config import MPPIConfig
+    from pointworld.plan.runner import build_dynamics
+
+    conv = convert_checkpoint(CHECKPOINT, tmp_path / "conv")
+    model, folder = load_planning_model(conv)
+    assert folder == conv and model.cfg.ptv3_size == "fixture_tiny"
+    scene, views, flows = _scene_and_views("unique_voxel")
+    dyn = build_dynamics("model", SimpleNamespace(start_capture=SimpleNamespace(views=views)), MPPIConfig(), model)
+    assert dyn.name == "official"
+    got = dyn.window_fn(torch.from_numpy(scene.points)[None], scene, flows)
+    assert (got[0] - reference()["unique_voxel/out/pred_scene_flows"][1:]).abs().max().item() < 1e-5

@@ -81,6 +81,16 @@ def load_planning_model(checkpoint: Path | None, precision: str = "fp32"):
     folder = checkpoint if checkpoint is not None else shipped_checkpoint()
     if not Path(folder).exists():
         raise ValueError(f"--checkpoint: no such checkpoint {folder} (the shipped one needs {WEIGHTS_FILE})")
+    from pointworld.model.official.convert import is_converted_checkpoint
+
+    if is_converted_checkpoint(folder):  # a converted release checkpoint: plan.official_dynamics (issue 12)
+        import torch
+
+        from pointworld.model.official.convert import load_converted
+
+        official = load_converted(folder)
+        official.vit_dtype = None if precision == "fp32" else torch.bfloat16
+        return official, folder
     kwargs = {} if precision == "fp32" else {"precision": precision}  # older WorldModels have no precision
     return WorldModel.from_checkpoint(folder, device="cpu", **kwargs), folder
 

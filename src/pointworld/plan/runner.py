@@ -103,6 +103,13 @@ def build_dynamics(name: str, env, cfg: MPPIConfig, world_model=None) -> Dynamic
     if name == "model":
         if world_model is None:
             raise ValueError("--dynamics model: needs a checkpoint (--checkpoint, default: the shipped one)")
+        from pointworld.model.official.model import OfficialPointWorld
+
+        if isinstance(world_model, OfficialPointWorld):  # a converted release checkpoint (issue 12)
+            from pointworld.plan.official_dynamics import official_dynamics
+
+            capture = getattr(env, "start_capture", None) or getattr(env, "last_capture", None)
+            return official_dynamics(world_model, capture.views if capture is not None else [], cfg.batch_size)
         if world_model.horizon != cfg.window:
             cfg = dataclasses.replace(cfg, window=world_model.horizon)
         return model_dynamics(world_model, batch_size=cfg.batch_size)
