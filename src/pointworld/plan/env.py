@@ -81,6 +81,10 @@ class ArmEnv:
         self.steps_per_tick = int(round(1.0 / (CONTROL_HZ * model.opt.timestep)))
         self._renderer: SceneRenderer | None = None
         self.last_capture: Capture | None = None
+        # Set by families.make_env: the start state's capture (scene, object ids) and Capture, and the task JSON.
+        self.start_scene: tuple[SceneState, np.ndarray] | None = None
+        self.start_capture: Capture | None = None
+        self.task_dict: dict | None = None
         self._names = [BACKGROUND] + [o.name for o in objects]
         self._body_object = self._body_object_table()
         self._flex_object = np.zeros(model.nflex, dtype=np.int64)

@@ -5,7 +5,7 @@
                                                                behind the box        within 3 cm of their targets
     push_book     one book lying flat                          same                  same, for the book
     close_drawer  a cabinet whose drawer is 55-85 % open       closed, in front of   drawer slide within 1 cm of closed
-                                                               the drawer front
+                                                               the drawer front      (where the front meets the cabinet)
     open_door     a door frame whose panel swings away from    closed, in front of   hinge angle within 0.15 rad of the
                   the robot, ajar by 0.1-0.25 rad              the free edge         target (start + 0.6 rad)
     fold_cloth    a cloth, one corner pre-grasped and lifted   holding the corner    >= 80 % of the corner region's pts
@@ -37,6 +37,7 @@ import numpy as np
 
 from pointworld.geometry.se3 import quat_to_matrix
 from pointworld.plan.env import ArmEnv
+from pointworld.plan.ik import PandaIK
 from pointworld.plan.task import Task, resolve_task, task_from_dict
 from pointworld.sim import objects
 from pointworld.sim.arm import ARM_PREFIX, HOME_Q, add_panda, add_task_cameras
@@ -89,6 +90,9 @@ def _top_down(pos, yaw: float) -> np.ndarray:
     return _pose(pos, top_down_quat(yaw))
 
 
+CLOTH_GRID = 5
+"""fold_cloth: vertices per cloth side. The cloth's in-plane stiffness is a membrane elasticity rather than
+edge equality constraints: 5 x 5 with elasticity costs about half of 6 x 6 with edge equalities per step."""
 FLEX_BIT = 2
 """Collision bit of deformables and of the invisible floor plane they rest on (see _spec)."""
 
@@ -219,14 +223,15 @@ def _open_door(rng: np.random.Generator) -> Layout:
 
 
 def _fold_cloth(rng: np.random.Generator) -> Layout:
-    n, spacing = 6, float(rng.uniform(0.03, 0.036))
+    n, spacing = CLOTH_GRID, float(rng.uniform(0.04, 0.045))
     half = (n - 1) * spacing / 2
     centre = rng.uniform([-0.06, -0.08], [0.04, 0.08])
     yaw = float(rng.uniform(-0.4, 0.4))
     xml = (f'<flexcomp name="cloth" type="grid" count="{n} {n} 1" spacing="{spacing} {spacing} {spacing}" '
            f'pos="{centre[0]} {centre[1]} 0.004" euler="0 0 {yaw}" radius="0.003" dim="2" mass="0.05" '
            f'rgba="{" ".join(map(str, random_rgba(rng)))}">'
-           f'<edge equality="true" damping="0.01"/>'
+           f'<edge equality="false" damping="0.01"/>'
+           f'<elasticity young="3e4" poisson="0.2" thickness="0.002" elastic2d="stretch"/>'
            f'<contact selfcollide="none" condim="3" solref="0.01 1" contype="{FLEX_BIT}" '
            f'conaffinity="{FLEX_BIT}"/></flexcomp>')
     spec = _spec(rng, xml)
@@ -255,7 +260,8 @@ def _fold_cloth(rng: np.random.Generator) -> Layout:
             "gripper": {"openness": 0.0, "pregrasp": "cloth"},
             "success": {"kind": "points_within", "threshold_m": 0.03, "fraction": 0.8}}
     # The corner vertex of the flexcomp grid: vertices run over x (slow) then y (fast) in the local grid.
-    vertex = 0 * n + (n - 1)
+    # flexcomp numbers grid vertices x-major: vertex (ix, iy) is cloth_{ix * n + iy}; the corner is (0, n - 1).
+    vertex = n - 1
     return Layout(spec, [info], start, 0.0, task, dict(corner_vertex=vertex), needed=[goal, mid],
                   grasp=dict(kind="connect", bodies=[f"cloth_{vertex}"]))
 
@@ -389,12 +395,10 @@ def _check_family(family: str) -> None:
 
 def _layout(family: str, seed: int, index: int) -> tuple[Layout, np.random.Generator, int]:
     """The first feasible layout of configuration `index` (its generator and attempt number)."""
+    ik = PandaIK(_base_pose())
     for attempt in range(MAX_ATTEMPTS):
         rng = rng_for(family, seed, index, attempt)
         layout = _BUILDERS[family](rng)
-        from pointworld.plan.ik import PandaIK
-
-        ik = PandaIK(_base_pose())
         poses = np.stack([layout.start] + layout.needed)
         res = ik.solve(poses, HOME_Q, 200)
         if res.reached.all():
