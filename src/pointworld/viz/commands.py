@@ -105,6 +105,10 @@ def _open_index(folder: Path):
 
     if not folder.is_dir():
         raise FileNotFoundError(f"data: no such folder {folder}")
+    from pointworld.data.official_shards import OfficialShardIndex, is_official_layout
+
+    if is_official_layout(folder):  # the released PointWorld WDS layout, read as RawClips (issue 12)
+        return OfficialShardIndex(folder)
     return ShardIndex(folder)
 
 
