@@ -210,3 +210,11 @@ def test_our_dataset_reads_an_official_folder_directly(tmp_path):
     clips = list(ds)
     assert len(clips) == 2 and clips[0].robot.num_frames == 11
     assert clips[0].future_positions.shape[0] == 10 and clips[0].scene.points.shape[0] > 100
+
+
+def test_viewer_opens_an_official_folder(tmp_path):
+    from pointworld.viz.commands import _open_index
+
+    write_official_shard(tmp_path / "x.tar", read_official_shard(SHARD))
+    index = _open_index(tmp_path)
+    assert len(index) == 2 and index.read(0).cameras[0].view.rgb.shape == (180, 320, 3)
