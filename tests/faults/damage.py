@@ -69,3 +69,15 @@ def assert_one_line_error(err: str, command: str, path: Path | str, *words: str)
         assert w in line, (w, line)
     assert "Traceback" not in err
     return line
+
+
+def checkpoint_state(path: Path) -> tuple[str, dict]:
+    """(digest of every tensor, byte for byte; the JSON payload without wall-clock time and digest) of a
+    training checkpoint: what must be equal between a resumed and an uninterrupted run."""
+    from safetensors.torch import load_file
+
+    from pointworld.model.tensor_digest import DIGEST_KEY, tensor_digest
+    from pointworld.train.checkpoint import read_meta
+
+    payload = {k: v for k, v in read_meta(path).items() if k not in ("elapsed_s", DIGEST_KEY)}
+    return tensor_digest(load_file(str(path))), payload

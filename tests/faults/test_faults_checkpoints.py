@@ -12,8 +12,7 @@ import torch
 
 from pointworld.cli import main
 from pointworld.data.shards import ShardWriter
-from pointworld.model.tensor_digest import DIGEST_KEY
-from pointworld.train.checkpoint import list_checkpoints, load_checkpoint, read_meta
+from pointworld.train.checkpoint import list_checkpoints, load_checkpoint
 from tests.conftest import random_raw_clip
 from tests.faults import damage
 
@@ -56,10 +55,27 @@ def _flip_header_byte(path):
     damage.flip_byte(path, 12)  # inside the JSON header
 
 
+def _change_a_stored_number(path):
+    """Change one digit inside the metadata strings: the header stays valid JSON of the same length, so
+    only the digest (which covers the metadata too) can tell."""
+    data = bytearray(path.read_bytes())
+    n = int.from_bytes(data[:8], "little")
+    for key in (b'elapsed_s\\": ', b'grid_size\\": '):
+        at = data.find(key, 8, 8 + n)
+        if at >= 0:
+            i = at + len(key)
+            assert chr(data[i]).isdigit(), data[at : i + 5]
+            data[i] = ord("7") if data[i] != ord("7") else ord("3")
+            path.write_bytes(bytes(data))
+            return
+    raise AssertionError(f"no stored number found in {path}")
+
+
 CHECKPOINT_DAMAGE = {
     "truncated": (lambda p: damage.truncate(p, 0.5), "not a valid"),
-    "flipped tensor byte": (_flip_tensor_byte, "tensor data checksum mismatch"),
+    "flipped tensor byte": (_flip_tensor_byte, "checksum mismatch"),
     "flipped header byte": (_flip_header_byte, "not a valid"),
+    "changed stored number": (_change_a_stored_number, "checksum mismatch"),
     "random bytes": (lambda p: damage.random_bytes(p, seed=5), "not a valid"),
     "text file": (lambda p: damage.wrong_type(p, "text"), "not a valid"),
     "empty file": (lambda p: damage.wrong_type(p, "empty"), "not a valid"),
@@ -109,13 +125,13 @@ def test_resume_skips_damaged_newest_checkpoints_and_ends_exactly_as_uninterrupt
     assert main(_train_argv(world / "data", run)) == 0
     err = capsys.readouterr().err
     assert f"damaged checkpoint {ckpts[4]}: not a valid" in err
-    assert f"damaged checkpoint {ckpts[3]}: tensor data checksum mismatch" in err
+    assert f"damaged checkpoint {ckpts[3]}: checksum mismatch" in err
     assert "resuming from the newest good checkpoint, step_00000002.safetensors (step 2)" in err
     for step in (3, 4):  # kept for inspection under another name, and written again by the resumed run
         assert ckpts[step].with_name(ckpts[step].name + ".corrupt").is_file()
     reference = dict(list_checkpoints(world / "run" / "checkpoints"))
-    for step in (1, 2, 3, 4):  # every tensor (model, AdamW, RNG) of every step, byte for byte
-        assert read_meta(ckpts[step])[DIGEST_KEY] == read_meta(reference[step])[DIGEST_KEY], step
+    for step in (1, 2, 3, 4):  # every tensor (model, AdamW, RNG) of every step byte for byte, data positions
+        assert damage.checkpoint_state(ckpts[step]) == damage.checkpoint_state(reference[step]), step
     a, _, _ = load_checkpoint(world / "run" / "model.safetensors")
     b, _, _ = load_checkpoint(run / "model.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

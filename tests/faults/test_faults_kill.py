@@ -13,9 +13,9 @@ import torch
 
 from pointworld.cli import main
 from pointworld.data.shards import MANIFEST_NAME, ShardWriter
-from pointworld.model.tensor_digest import DIGEST_KEY
-from pointworld.train.checkpoint import list_checkpoints, load_checkpoint, read_meta
+from pointworld.train.checkpoint import list_checkpoints, load_checkpoint
 from tests.conftest import random_raw_clip
+from tests.faults import damage
 from tests.faults.killer import run_killed, small_sim
 
 
@@ -83,10 +83,11 @@ def test_train_killed_at_three_moments_resumes_to_the_uninterrupted_state(shard_
     assert json.loads(capsys.readouterr().out)["resumed_from"] == 6
     reference = dict(list_checkpoints(tmp_path / "ref" / "checkpoints"))
     for step, path in list_checkpoints(run / "checkpoints"):  # model, AdamW and RNG tensors, byte for byte
-        assert read_meta(path)[DIGEST_KEY] == read_meta(reference[step])[DIGEST_KEY], step
-    a, _, meta_a = load_checkpoint(tmp_path / "ref" / "model.safetensors")
-    b, _, meta_b = load_checkpoint(run / "model.safetensors")
+        assert damage.checkpoint_state(path) == damage.checkpoint_state(reference[step]), step
+    a, _, _ = load_checkpoint(tmp_path / "ref" / "model.safetensors")
+    b, _, _ = load_checkpoint(run / "model.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert meta_a[DIGEST_KEY] == meta_b[DIGEST_KEY]
+    assert damage.checkpoint_state(tmp_path / "ref" / "model.safetensors") == damage.checkpoint_state(
+        run / "model.safetensors")
     assert _log_rows(run) == _log_rows(tmp_path / "ref")  # each step logged once, with the same loss
     assert not list((run / "checkpoints").glob("*.tmp"))

@@ -34,7 +34,7 @@ def test_damaged_converted_checkpoint_fails_eval_in_one_line(converted, tmp_path
     before = damage.snapshot(folder)
     capsys.readouterr()
     assert main(["eval", "--checkpoint", str(folder), "--data", str(FIXTURE / "sample_shard-000000.tar")]) == 1
-    words = "tensor data checksum mismatch" if case == "flipped tensor byte" else "not a valid"
+    words = "checksum mismatch" if case == "flipped tensor byte" else "not a valid"
     damage.assert_one_line_error(capsys.readouterr().err, "eval", weights, words)
     assert damage.snapshot(folder) == before
 

@@ -195,7 +195,7 @@ class FeatureCache:
         from safetensors import safe_open
 
         from pointworld.errors import undecodable_errors
-        from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem
+        from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, metadata_text
 
         path = self.path(clip_id, encoder.name)
         if not path.exists():
@@ -210,16 +210,16 @@ class FeatureCache:
                 maps = {f"level{i}": f.get_tensor(f"level{i}") for i in range(len(encoder.levels))}
         except (*undecodable_errors(), KeyError):
             return None  # a damaged entry (torn copy, other file): recompute it, the save replaces it
-        if digest_problem(maps, meta.get(DIGEST_KEY)):
+        if digest_problem(maps, meta.get(DIGEST_KEY), metadata_text(meta)):
             return None  # flipped bytes in the stored maps: recompute
         return [maps[f"level{i}"].float() for i in range(len(encoder.levels))]
 
     def save(self, clip_id: str, encoder: SceneEncoder, view_names: list[str], maps: list[torch.Tensor]) -> None:
-        from pointworld.model.tensor_digest import DIGEST_KEY, save_deterministic, tensor_digest
+        from pointworld.model.tensor_digest import DIGEST_KEY, metadata_text, save_deterministic, tensor_digest
 
         tensors = {f"level{i}": m.to(torch.float16).contiguous() for i, m in enumerate(maps)}
-        meta = {"views": json.dumps(view_names), "image_size": json.dumps(list(encoder.image_size)),
-                DIGEST_KEY: tensor_digest(tensors)}
+        meta = {"views": json.dumps(view_names), "image_size": json.dumps(list(encoder.image_size))}
+        meta[DIGEST_KEY] = tensor_digest(tensors, metadata_text(meta))
         atomic_write_bytes(self.path(clip_id, encoder.name), save_deterministic(tensors, meta))
 
 

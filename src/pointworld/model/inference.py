@@ -27,7 +27,14 @@ from pointworld.data.collate import collate_clips
 from pointworld.errors import CorruptFileError, reading
 from pointworld.model.pointworld import PointWorldModel
 from pointworld.model.precision import autocast, resolve_precision
-from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, save_deterministic, tensor_digest
+from pointworld.model.tensor_digest import (
+    DIGEST_KEY,
+    digest_problem,
+    metadata_text,
+    payload_text,
+    save_deterministic,
+    tensor_digest,
+)
 from pointworld.types import FlowClip, PackedBatch, RobotFlows, SceneState
 
 WEIGHTS_FILE = "model.safetensors"
@@ -51,7 +58,8 @@ def save_model(model: PointWorldModel, path: str | os.PathLike) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     cfg_json = json.dumps(config_to_dict(model.cfg), indent=2)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    meta = {"model_config": cfg_json, DIGEST_KEY: tensor_digest(state)}  # the digest: see model.tensor_digest
+    meta = {"model_config": cfg_json}
+    meta[DIGEST_KEY] = tensor_digest(state, metadata_text(meta))  # see model.tensor_digest
     atomic_write_bytes(folder / WEIGHTS_FILE, save_deterministic(state, meta))
     atomic_write_text(folder / CONFIG_FILE, cfg_json + "\n")
     return folder
@@ -91,7 +99,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
     with reading(weights, "safetensors checkpoint"):
         with safe_open(str(weights), framework="pt") as f:
             meta = f.metadata() or {}
-    prefix, digest = "", meta.get(DIGEST_KEY)
+    prefix, digest, digested_text = "", meta.get(DIGEST_KEY), metadata_text(meta)
     config_path = weights.parent / CONFIG_FILE
     if "model_config" in meta:
         with reading(weights, "model checkpoint's model_config metadata"):
@@ -100,7 +108,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
         with reading(weights, "training checkpoint's metadata"):
             payload = json.loads(meta["pointworld"])
             spec = payload.get("model") or {}
-            digest = payload.get(DIGEST_KEY)
+            digest, digested_text = payload.get(DIGEST_KEY), payload_text(payload)
         if spec.get("name") != "pointworld":
             raise ValueError(f"checkpoint: {weights} holds a {spec.get('name')!r} model, not a PointWorld model")
         cfg_data, prefix = spec["config"], "model/"
@@ -113,7 +121,7 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> P
         model = PointWorldModel(config_from_dict(cfg_data))
     with reading(weights, "safetensors checkpoint"):
         tensors = load_file(str(weights), device="cpu")
-    problem = digest_problem(tensors, digest)  # a training checkpoint's digest covers all of its tensors
+    problem = digest_problem(tensors, digest, digested_text)  # a training checkpoint's covers all its tensors
     if problem:
         raise CorruptFileError(weights, problem)
     state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}

@@ -29,7 +29,7 @@ from safetensors.torch import save as save_bytes
 
 from pointworld.atomic import atomic_write_bytes
 from pointworld.errors import CorruptFileError, reading
-from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, tensor_digest
+from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, payload_text, tensor_digest
 
 FORMAT = "pointworld-train-v1"
 _NAME = re.compile(r"^step_(\d{8})\.safetensors$")
@@ -93,7 +93,7 @@ def save_checkpoint(
             tensors[f"rng/cuda/{i}"] = state
     # Copies on the CPU, contiguous and unshared: safetensors refuses tensors that share storage.
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}
-    payload[DIGEST_KEY] = tensor_digest(tensors)
+    payload[DIGEST_KEY] = tensor_digest(tensors, payload_text(payload))
     data = save_bytes(tensors, metadata={"pointworld": json.dumps(payload)})
     atomic_write_bytes(path, data)
 
@@ -123,7 +123,7 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
     meta = read_meta(path)
     with reading(path, "training checkpoint"):
         tensors = load_bytes(path.read_bytes())
-        problem = digest_problem(tensors, meta.get(DIGEST_KEY))
+        problem = digest_problem(tensors, meta.get(DIGEST_KEY), payload_text(meta))
         if problem:
             raise CorruptFileError(path, problem)
         model_state = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}

@@ -36,7 +36,7 @@ from pointworld.model.official.config import (
     official_config,
 )
 from pointworld.model.official.model import OfficialPointWorld
-from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, save_deterministic, tensor_digest
+from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, metadata_text, save_deterministic, tensor_digest
 
 SCHEMA_VERSION = 1
 TOP_LEVEL_KEYS = {"model", "optimizer", "args", "exp_name", "wandb_id", "batch_count", "epoch_count", "sample_count",
@@ -271,7 +271,8 @@ def convert_checkpoint(path: str | os.PathLike, out_dir: str | os.PathLike) -> P
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     # The tensor digest lets the loader find flipped bytes safetensors itself does not check (issue 15).
-    meta = {META_KEY: cfg_json, DIGEST_KEY: tensor_digest(state)}
+    meta = {META_KEY: cfg_json}
+    meta[DIGEST_KEY] = tensor_digest(state, metadata_text(meta))
     atomic_write_bytes(out / WEIGHTS_FILE, save_deterministic(state, meta))
     record = {"official_config": config_to_dict(cfg), "source": str(path),
               "model_contract": ckpt["model_contract"], "data_contract": ckpt["data_contract"],
@@ -303,7 +304,7 @@ def load_converted(path: str | os.PathLike, device: str | torch.device = "cpu") 
         with torch.device("meta"):  # no random initialisation: every tensor comes from the file
             model = OfficialPointWorld(config_from_dict(json.loads(meta[META_KEY])))
         state = load_file(str(file))
-    problem = digest_problem(state, meta.get(DIGEST_KEY))
+    problem = digest_problem(state, meta.get(DIGEST_KEY), metadata_text(meta))
     if problem:
         raise CorruptFileError(file, problem)
     try:
