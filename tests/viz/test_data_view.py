@@ -49,6 +49,25 @@ def test_clip_menu_switches_clip_and_metadata(server, sim_shards):
     np.testing.assert_array_equal(viewer.visible_cloud.points, expected.flows[0, expected.visibility[0]])
 
 
+def test_play_advances_the_step_and_pause_stops_it(server, sim_shards):
+    import time
+
+    viewer = DataViewer(server, ShardIndex(sim_shards), max_points=500)
+    viewer.timeline.play.value = True
+    deadline = time.monotonic() + 5
+    while viewer.timeline.step < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    viewer.timeline.play.value = False
+    reached = viewer.timeline.step
+    assert reached >= 2
+    expected = clip_view(ShardIndex(sim_shards).read(0), 500)
+    time.sleep(0.4)  # paused: no more steps
+    step = viewer.timeline.step
+    assert step in (reached, reached + 1)  # at most the tick already under way
+    np.testing.assert_array_equal(viewer.visible_cloud.points, expected.flows[step, expected.visibility[step]])
+    viewer.close()
+
+
 def test_browser_renders_scene_and_robot(server, sim_shards, browser, tmp_path):
     viewer = DataViewer(server, ShardIndex(sim_shards), max_points=MAX_POINTS, point_size=0.008)
     viewer.set_step(5)

@@ -112,3 +112,37 @@ def test_cli_exports_all_steps_and_rejects_bad_input(sim_shards, tmp_path, capsy
     assert "no such folder" in capsys.readouterr().err
     assert main(["view", "rollout", "--data", str(sim_shards), "--export", str(tmp_path / "x.gif")]) == 2
     assert "--export" in capsys.readouterr().err
+
+
+def test_trained_gbnd_loads_without_training_code_and_joins_the_rollout(sim_shards, tmp_path):
+    import torch
+
+    from pointworld.config import GBNDConfig
+    from pointworld.data.collate import collate_clips
+    from pointworld.errors import CorruptFileError
+    from pointworld.model.baselines import GBND
+    from pointworld.train.checkpoint import save_checkpoint
+    from pointworld.train.models import model_spec
+    from pointworld.viz.rollout_scene import load_gbnd, model_input
+
+    torch.manual_seed(0)
+    cfg = GBNDConfig(hidden=16, rounds=1, horizon=10)
+    gbnd = GBND(cfg).eval()
+    path = tmp_path / "step_00000001.safetensors"
+    save_checkpoint(path, gbnd.state_dict(), None, {"model": model_spec("gbnd", cfg), "step": 1})
+    loaded = load_gbnd(path)
+    for name, value in gbnd.state_dict().items():
+        assert torch.equal(loaded.state_dict()[name], value), name
+    raw = ShardIndex(sim_shards).read(0)
+    rollout = build_rollout(raw, PREPROCESS, None, ("zero_motion",), loaded)
+    assert list(rollout.predictions) == ["zero_motion", "gbnd"]
+    with torch.inference_mode():
+        want, log_var = gbnd(collate_clips([model_input(raw, PREPROCESS)]))
+    centre = np.asarray(model_input(raw, PREPROCESS).metadata["preprocess"]["centre"], dtype=np.float32)
+    np.testing.assert_allclose(rollout.predictions["gbnd"].positions, want.numpy() + centre, atol=1e-5)
+    assert rollout.predictions["gbnd"].sigma.shape == log_var.shape
+    data = bytearray(path.read_bytes())
+    data[-10] ^= 0xFF  # a flipped byte in the weights
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptFileError):
+        load_gbnd(path)

@@ -15,6 +15,7 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -99,9 +100,11 @@ def capture(browser: str, url: str, size: tuple[int, int], settle: float, timeou
     from websockets.sync.client import connect
 
     port = _free_port()
-    with tempfile.TemporaryDirectory(prefix="pointworld-browser-") as profile:
+    # The browser's helper processes may still write its profile while they exit: clean up leniently.
+    with tempfile.TemporaryDirectory(prefix="pointworld-browser-", ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen(browser_command(browser, port, profile, size), stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)  # its own process group, ended as a whole below
         try:
             deadline = time.monotonic() + timeout
             with connect(_endpoint(port, proc, timeout), max_size=None, open_timeout=timeout) as ws:
@@ -122,15 +125,22 @@ def capture(browser: str, url: str, size: tuple[int, int], settle: float, timeou
                 time.sleep(settle)  # real time: the scene streams in and SwiftShader draws a few frames
                 data = base64.b64decode(cdp.call("Page.captureScreenshot", format="png")["data"])
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _end_group(proc)
     if not data.startswith(PNG_SIGNATURE):
         raise RuntimeError("screenshot: the browser returned no PNG")
     return data
+
+
+def _end_group(proc: subprocess.Popen) -> None:
+    """Stop the browser and every helper process it started (its session's process group)."""
+    for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 10)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        try:
+            proc.wait(timeout=wait)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def screenshot(

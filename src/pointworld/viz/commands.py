@@ -56,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--category", default=None, help="with --demo: the demo's --category")
     p.add_argument("--clip", default=None, help="clip id or manifest index to open first")
     p.add_argument("--baselines", default="zero_motion,gripper_follow",
-                   help="comma list of zero_motion, gripper_follow (empty: the model only)")
+                   help="comma list of zero_motion, gripper_follow (empty: none; gbnd: --gbnd-checkpoint)")
+    p.add_argument("--gbnd-checkpoint", type=Path, default=None,
+                   help="also show a trained GBND baseline (`pointworld train --model gbnd` run or file)")
     p.add_argument("--max-scene-points", type=int, default=None,
                    help="cap on scene points (default: the checkpoint's training cap); smaller is faster")
     p.add_argument("--no-model", action="store_true", help="baselines only (no checkpoint)")
@@ -205,8 +207,13 @@ def run_view_rollout(args: argparse.Namespace) -> int:
 
     check_outputs(args)
     baselines = tuple(b.strip() for b in args.baselines.split(",") if b.strip())
-    if args.no_model and not baselines:
-        raise ValueError("--no-model: also give --baselines")
+    if args.no_model and not baselines and args.gbnd_checkpoint is None:
+        raise ValueError("--no-model: also give --baselines or --gbnd-checkpoint")
+    gbnd = None
+    if args.gbnd_checkpoint is not None:
+        from pointworld.viz.rollout_scene import load_gbnd
+
+        gbnd = load_gbnd(args.gbnd_checkpoint)
     clip_ids, read, world_model, preprocess = _rollout_inputs(args)
     first = 0
     if args.clip is not None:
@@ -216,12 +223,12 @@ def run_view_rollout(args: argparse.Namespace) -> int:
             first = int(args.clip)
         else:
             raise ValueError(f"--clip: {args.clip!r} is neither a clip id nor an index below {len(clip_ids)}")
-    first_rollout = build_rollout(read(first), preprocess, world_model, baselines)  # errors before serving
+    first_rollout = build_rollout(read(first), preprocess, world_model, baselines, gbnd)  # errors before serving
     cache = {first: first_rollout}
 
     def load(i: int):
         if i not in cache:
-            cache[i] = build_rollout(read(i), preprocess, world_model, baselines)
+            cache[i] = build_rollout(read(i), preprocess, world_model, baselines, gbnd)
         return cache[i]
 
     server = start_server(args.host, args.port, label="pointworld rollout")

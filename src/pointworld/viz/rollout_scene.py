@@ -20,7 +20,7 @@ from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, poi
 from pointworld.types import FlowClip, RawClip
 
 PARAMETER_FREE = ("zero_motion", "gripper_follow")
-"""Baselines the view can always add (gbnd needs its own checkpoint; see the issue note)."""
+"""Baselines the view can always add; gbnd comes from its own checkpoint (load_gbnd)."""
 
 
 @dataclass
@@ -86,6 +86,38 @@ def checkpoint_preprocess(path: str | Path) -> PreprocessConfig:
     return run_preprocess_config(train_config)
 
 
+def load_gbnd(path: str | Path):
+    """A trained GBND baseline (eval mode) from its training checkpoint: a file or a run folder.
+
+    Reads the format of pointworld.train.checkpoint (metadata 'pointworld' holding the model spec and a
+    tensor digest, weights under 'model/') without importing training code, which the viewer must not;
+    a damaged file raises CorruptFileError naming it, another model's checkpoint a ValueError.
+    """
+    from safetensors import safe_open
+    from safetensors.torch import load as load_bytes
+
+    from pointworld.config import GBNDConfig, config_from_dict
+    from pointworld.errors import CorruptFileError, reading
+    from pointworld.model.baselines import GBND
+    from pointworld.model.inference import weights_file
+    from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, payload_text
+
+    file = weights_file(path)
+    with reading(file, "GBND training checkpoint"):
+        with safe_open(str(file), framework="pt") as f:
+            meta = json.loads((f.metadata() or {}).get("pointworld", "{}"))
+        tensors = load_bytes(file.read_bytes())
+    problem = digest_problem(tensors, meta.get(DIGEST_KEY), payload_text(meta))  # as train.checkpoint checks
+    if problem:
+        raise CorruptFileError(file, problem)
+    spec = meta.get("model") or {}
+    if spec.get("name") != "gbnd":
+        raise ValueError(f"--gbnd-checkpoint: {file} holds a {spec.get('name')!r} model, not a GBND baseline")
+    model = GBND(config_from_dict(GBNDConfig, spec["config"]))
+    model.load_state_dict({k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")})
+    return model.eval()
+
+
 def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
     """(H, N) bool point-steps the A.8 metrics count: all depth-valid points in simulation, visible ones on
     real clips. The same rule as pointworld.eval.runner.valid_point_steps, which the viewer cannot import
@@ -137,13 +169,14 @@ def baseline_positions(clip: FlowClip, name: str, radius: float) -> np.ndarray:
 
 
 def build_rollout(raw: RawClip, preprocess: PreprocessConfig, world_model=None,
-                  baselines: tuple[str, ...] = PARAMETER_FREE) -> Rollout:  # fmt: skip
-    """Predict the clip with `world_model` (a pointworld.model.inference.WorldModel, shown as 'model') and the
-    named parameter-free baselines; score each against the ground truth."""
+                  baselines: tuple[str, ...] = PARAMETER_FREE, gbnd=None) -> Rollout:  # fmt: skip
+    """Predict the clip with `world_model` (a pointworld.model.inference.WorldModel, shown as 'model'), the
+    named parameter-free baselines and a trained GBND (`load_gbnd`, shown as 'gbnd'); score each against the
+    ground truth."""
     unknown = [b for b in baselines if b not in PARAMETER_FREE]
     if unknown:
         raise ValueError(f"--baselines: unknown {unknown}; choose from {list(PARAMETER_FREE)}")
-    if world_model is None and not baselines:
+    if world_model is None and not baselines and gbnd is None:
         raise ValueError("--checkpoint: give a model, baselines, or both")
     cfg = EvalConfig()
     clip = model_input(raw, preprocess, world_model)
@@ -169,6 +202,14 @@ def build_rollout(raw: RawClip, preprocess: PreprocessConfig, world_model=None,
         predicted["model"] = (positions, sigma_metres(log_variance))
     for name in baselines:
         predicted[name] = (baseline_positions(clip, name, cfg.gripper_follow_radius), None)
+    if gbnd is not None:
+        import torch
+
+        from pointworld.data.collate import collate_clips
+
+        with torch.inference_mode():
+            positions, log_variance = gbnd(collate_clips([clip]))  # (H, N, 3), (H, N)
+        predicted["gbnd"] = (positions.numpy(), sigma_metres(log_variance.numpy()))
     for name, (positions, sigma) in predicted.items():
         error = point_errors(positions, clip.future_positions)  # (H, N)
         out.predictions[name] = Prediction(positions + centre, error, sigma, clip_summary(error, valid, moved))

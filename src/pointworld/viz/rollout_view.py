@@ -14,7 +14,6 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from pointworld.types import RawClip
 from pointworld.viz.clip_scene import stride_indices
 from pointworld.viz.colormap import colormap, legend_image, robust_range
 from pointworld.viz.data_view import ROBOT_COLOR, look_at_scene
@@ -147,13 +146,3 @@ class RolloutViewer:
     def close(self) -> None:
         self.timeline.close()
 
-
-def rollout_loader(index, preprocess, world_model, baselines) -> Callable[[int], Rollout]:
-    """load_clip for RolloutViewer over a ShardIndex: read clip i and build its rollout."""
-    from pointworld.viz.rollout_scene import build_rollout
-
-    def load(i: int) -> Rollout:
-        raw: RawClip = index.read(i)
-        return build_rollout(raw, preprocess, world_model, baselines)
-
-    return load
