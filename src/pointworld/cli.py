@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pointworld.model.official.commands",
     "pointworld.viz.commands",
     "pointworld.plan.commands",
+    "pointworld.annotate.commands",
 )
 
 

@@ -30,6 +30,10 @@ def register(sub) -> None:
     v.add_argument("--json", action="store_true", help="print what was written as JSON")
     v.set_defaults(func=_preview)
 
+    from pointworld.sim.episode_commands import register_episode  # issue 13: synthetic DROID episodes
+
+    register_episode(sim)
+
 
 def _generate(args: argparse.Namespace) -> int:
     from pointworld.sim.generate import generate

@@ -8,7 +8,8 @@ contact; the *measured* joints are what the episode records (as DROID does).
 
 Written in the pointworld episode layout (pointworld.annotate.episode) plus `truth/`:
 
-    truth/truth.json      true T_base_cam of every camera, the dataset perturbation, seed, category, objects
+    truth/truth.json      true T_base_cam of every camera, config, seed, category, objects (name, kind,
+                          shape, body id; -1 for flexes), robot body ids
     truth/states.npz      frame_times (N,), body_pos (N, nbody, 3), body_mat (N, nbody, 3, 3) in the base
                           frame; flex_vert (N, V, 3); robot_bodies (B,)
     truth/model.npz       geom_bodyid (ngeom,), flex_tris (M, 3) global vertex ids, flex_tri_owner (M,)
@@ -350,12 +351,19 @@ def generate_episode(out: str | Path, seed: int, category: str | None = None, cf
     _write_truth(out / "truth", scene, dict(
         seed=int(seed), category=category, config=cfg.__dict__, T_base_cam={c: T.tolist() for c, T in true_T.items()},
         T_world_base=np.r_[np.c_[np.eye(3), BASE_POS], [[0, 0, 0, 1]]].tolist(),
-        objects=[dict(name=o.name, kind=o.kind, shape=o.shape) for o in scene.objects],
+        objects=[dict(name=o.name, kind=o.kind, shape=o.shape, body=_object_body(m, o)) for o in scene.objects],
         robot_bodies=scene.robot_bodies.tolist()),
         dict(frame_times=frame_times, body_pos=body_pos, body_mat=body_mat, flex_vert=flex_vert),
         truth_depth, truth_type, truth_id)
     return dict(out=str(out), seed=int(seed), category=category, frames=n, seconds=n / cfg.fps,
                 wall_seconds=time.perf_counter() - tic, objects=len(scene.objects))
+
+
+def _object_body(m, info) -> int:
+    """Body id of an object's moving part (-1 for flexes, which move by their vertices)."""
+    if info.kind == "deformable":
+        return -1
+    return int(m.body(info.name).id)
 
 
 def _write_truth(folder: Path, scene: EpisodeScene, meta: dict, states: dict, depth, obj_type, obj_id) -> None:
