@@ -64,13 +64,14 @@ def main(argv: list[str] | None = None) -> int:
     except CorruptFileError as exc:
         # A damaged file: one line naming it (exit 1, as `data verify` reports corruption).
         return _report(args.command, f"corrupt file: {exc}", 1, debug)
+    except undecodable_errors() as exc:
+        # A reader that does not name its file yet: still one line, never a traceback for bad bytes (before
+        # ValueError: JSONDecodeError and UnicodeDecodeError are ValueErrors).
+        problem = f"a file could not be decoded ({type(exc).__name__}: {exc}); rerun with --debug to see where"
+        return _report(args.command, problem, 1, debug)
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         # Bad input: one clear line, no traceback. Bugs still raise.
         return _report(args.command, str(exc), 2, debug)
-    except undecodable_errors() as exc:
-        # A reader that does not name its file yet: still one line, never a traceback for bad bytes.
-        problem = f"a file could not be decoded ({type(exc).__name__}: {exc}); rerun with --debug to see where"
-        return _report(args.command, problem, 1, debug)
     except KeyboardInterrupt:
         print(f"pointworld {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
