@@ -65,7 +65,8 @@ def test_gui_task_saves_and_the_oracle_plan_succeeds(server, push_box_env, brows
     np.testing.assert_allclose(outcome.nominal[0], tcp, atol=1e-6)
     assert np.median(np.linalg.norm(outcome.executed - outcome.targets, axis=1)) < 0.03
     assert np.median(np.linalg.norm(outcome.task_start - outcome.targets, axis=1)) > 0.07
-    for name in ("/plan/candidates", "/plan/nominal", "/plan/plan", "/plan/predicted", "/plan/executed"):
+    for name in ("/plan/candidates", "/plan/nominal", "/plan/plan", "/plan/predicted", "/plan/executed",
+                 "/plan/executed_tcp"):
         assert server.scene.get_handle_by_name(name) is not None, name
 
     png = screenshot(url_of(server), tmp_path / "task.png", size=(900, 650),
@@ -88,6 +89,22 @@ def test_rect_and_box_selection_save_as_boxes(server, push_box_env, tmp_path):
     viewer.select_box([-1, -1, -1], [1, 1, 0.005])
     assert viewer.task_dict()["select"] == {"box": {"min": [-1.0, -1.0, -1.0], "max": [1.0, 1.0, 0.005]}}
     assert viewer.click_ray([0.5, 0.5, 1.0], [0, 0, 1]) is None  # a ray into the sky selects nothing
+    # Opening the family's own task file shows its selection and puts the gizmo where its target is.
+    viewer.apply_task(env.task_dict)
+    assert viewer.select_spec == env.task_dict["select"]
+    t = viewer.task_dict()["target"]["transform"]
+    np.testing.assert_allclose(t["translation"], env.task_dict["target"]["transform"]["translation"], atol=1e-5)
+    np.testing.assert_allclose(t["about"], box.mean(0), atol=1e-5)
+    np.testing.assert_allclose(t["rotation_rpy"], [0, 0, 0], atol=1e-9)
+    # A rotated target about another pivot survives the round trip through the gizmo (as the same motion).
+    turned = {**env.task_dict, "target": {"transform": {"translation": [0.01, -0.02, 0.0],
+                                                        "rotation_rpy": [0.1, -0.2, 0.5], "about": [0.0, 0.0, 0.0]}}}
+    viewer.apply_task(turned)
+    from pointworld.plan.task import target_positions, task_from_dict
+
+    want = target_positions(task_from_dict(turned).target, box)
+    np.testing.assert_allclose(viewer.targets(), want, atol=1e-4)
+    np.testing.assert_allclose(viewer.task_dict()["target"]["transform"]["rotation_rpy"], [0.1, -0.2, 0.5], atol=1e-4)
 
 
 def test_cli_task_view_on_a_captured_clip(sim_shards, tmp_path, capsys):

@@ -8,7 +8,8 @@
    the targets (green) follow. Saved as {"target": {"transform": {translation, rotation_rpy, about}}}.
 3. Save the task file `pointworld plan run --task` reads; run the planner: the last MPPI iteration's sampled
    gripper paths (grey), the nominal (blue), the executed plan (orange), the predicted task points (cyan) and,
-   in simulation, where the task points really went (orange points), with the simulator's verdict.
+   in simulation, where the gripper and the task points really went (orange points and line), with the
+   simulator's verdict.
 
 Every GUI action calls a method of TaskViewer (click_ray, select_rect, select_box, move_target, save, plan),
 so scripts and tests drive the same code as the browser.
@@ -343,3 +344,6 @@ class TaskViewer:
                                   point_shading="flat", precision="float32")  # fmt: skip
             scene.add_point_cloud("/plan/executed", o.executed, EXECUTED_COLOR, point_size=0.006,
                                   point_shading="flat", precision="float32")  # fmt: skip
+            if len(o.executed_tcp) > 1:  # where the simulated gripper really went
+                scene.add_line_segments("/plan/executed_tcp", _polylines(o.executed_tcp[None]), EXECUTED_COLOR,
+                                        thickness=0.002)  # fmt: skip
