@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,encoders,tensorboard]'
+	$(BIN)/pip install --quiet -e '.[dev,encoders,tensorboard,droid]'
 	$(BIN)/pip install --quiet --no-deps robosuite==1.5.2
 	touch $(STAMP)
 
