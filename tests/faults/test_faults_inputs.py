@@ -100,3 +100,30 @@ def test_copied_episode_reads_the_same(tmp_path):
     shutil.copytree(folder, tmp_path / "copy")
     a, b = read_episode(folder), read_episode(tmp_path / "copy")
     np.testing.assert_array_equal(a.cameras["ext1"].left, b.cameras["ext1"].left)
+
+
+@pytest.mark.parametrize("name,content", [("depth.npz", b"garbage"), ("extrinsics.json", b'{"T_base_cam": [[')])
+def test_damaged_annotation_cache_is_named(tmp_path, name, content):
+    """The annotation pipeline's per-episode caches (issue 13): named, with what to do, and left in place."""
+    from pointworld.annotate.pipeline import AnnotateConfig, prepare_episode
+
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / name).write_bytes(content)
+    if name == "extrinsics.json":  # reached after the depth cache: give it a whole one
+        np.savez_compressed(work / "depth.npz", depth=np.ones((1, 2, 4, 6), np.float32),
+                            valid=np.ones((1, 2, 4, 6), bool))
+    before = damage.snapshot(work)
+    with pytest.raises(CorruptFileError, match=f"{name}: not a valid .* cache .*; delete {name} to recompute it"):
+        prepare_episode(_episode(), AnnotateConfig(), work)
+    assert damage.snapshot(work) == before
+
+
+def test_damaged_episode_summary_is_named(tmp_path):
+    from pointworld.annotate.pipeline import annotate_episode
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "done.json").write_text("{trunc")
+    with pytest.raises(CorruptFileError, match="done.json: not a valid episode summary .*annotate the episode again"):
+        annotate_episode(tmp_path / "no-episode", out, progress=False)

@@ -40,6 +40,7 @@ from pointworld.annotate.postprocess import PostConfig, dbscan_outliers, lift_tr
 from pointworld.annotate.tracking import TrackConfig, Tracks, track_lk
 from pointworld.atomic import atomic_open, atomic_write_text
 from pointworld.data.shards import MANIFEST_NAME, ShardWriter, _build_manifest, load_manifest
+from pointworld.errors import reading
 from pointworld.robots.assets import GRIPPER_ROOT_BODY
 from pointworld.robots.embodiments import get_embodiment
 from pointworld.robots.masks import robot_mask
@@ -158,7 +159,8 @@ def prepare_episode(ep: Episode, cfg: AnnotateConfig, work: Path | None = None,
     emb = get_embodiment(ep.embodiment)
     depth_path = None if work is None else work / "depth.npz"
     if depth_path is not None and depth_path.is_file():
-        with np.load(depth_path) as z:
+        with reading(depth_path, "depth cache", hint=f"delete {depth_path.name} to recompute it"), \
+                np.load(depth_path, allow_pickle=False) as z:  # damaged: CorruptFileError (issue 15)
             depth, valid = z["depth"], z["valid"]
     else:
         bar = tqdm(total=al.num_frames * len(cams), desc="stereo depth", unit="frame", disable=not progress,
@@ -174,7 +176,8 @@ def prepare_episode(ep: Episode, cfg: AnnotateConfig, work: Path | None = None,
     T_data = np.stack([ep.cameras[c].T_base_cam for c in cams])
     ext_path = None if work is None else work / "extrinsics.json"
     if ext_path is not None and ext_path.is_file():
-        info = json.loads(ext_path.read_text())
+        with reading(ext_path, "extrinsics cache", hint=f"delete {ext_path.name} to recompute it"):
+            info = json.loads(ext_path.read_text(encoding="utf-8"))
     elif cfg.refine:
         sample = robot_surface(emb, cfg.refinement.robot_points, cfg.refinement.seed)
         pts = robot_points_base(emb, sample, qpos)
@@ -297,14 +300,18 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
     out = Path(out)
     done = out / "done.json"
     if done.is_file():
-        return json.loads(done.read_text())
+        with reading(done, "episode summary", hint="delete it to annotate the episode again"):
+            return json.loads(done.read_text(encoding="utf-8"))
     tic = time.perf_counter()
     ep = load_episode(path)
     read_s = time.perf_counter() - tic
     work = out / "work"
     work.mkdir(parents=True, exist_ok=True)
     cfg_path = work / "config.json"
-    if cfg_path.is_file() and json.loads(cfg_path.read_text()) != config_json(cfg):
+    if cfg_path.is_file():
+        with reading(cfg_path, "annotation config", hint="delete it to annotate the episode again"):
+            started = json.loads(cfg_path.read_text(encoding="utf-8"))
+    if cfg_path.is_file() and started != config_json(cfg):
         raise ValueError(f"{out}: was started with another configuration ({cfg_path}); use a new --out")
     atomic_write_text(cfg_path, json.dumps(config_json(cfg), indent=1, sort_keys=True) + "\n")
     prep = prepare_episode(ep, cfg, work, progress)
