@@ -40,7 +40,7 @@ def official_window_fn(model: OfficialPointWorld, views: Sequence[RGBDView], dom
     Scene points must be in the views' world frame (scene.source_points when given, else scene.points).
     """
     cams = _view_tensors(views)
-    domain = domain or model.cfg.domains[0]
+    domain = domain or model.real_domain
     cache: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def image_features(scene: SceneState) -> tuple[torch.Tensor, torch.Tensor]:

@@ -61,7 +61,7 @@ def evaluate_official(checkpoint: str | Path, data: str | Path, max_clips: int |
         if max_clips is not None and n >= max_clips:
             break
         rp, rn = robot_points(clip)
-        sample = release_sample(clip, rp, rn, model.cfg.grid_size, cams, domain=model.cfg.domains[0])
+        sample = release_sample(clip, rp, rn, model.cfg.grid_size, cams, domain=model.real_domain)
         inputs = sample.inputs
         start = time.perf_counter()
         out = model(_to(inputs, device))

@@ -117,6 +117,11 @@ class OfficialPointWorld(nn.Module):
         self.logvar_out = nn.Linear(hidden, H)
 
     # ------------------------------------------------------------------------------------------
+    @property
+    def real_domain(self) -> str:
+        """The statistics row for real DROID-style data: 'droid' when the checkpoint has it, else its first."""
+        return "droid" if "droid" in self.cfg.domains else self.cfg.domains[0]
+
     def domain_index(self, domain: str) -> int:
         if domain not in self.cfg.domains:
             raise ValueError(f"domain: {domain!r} has no statistics in this checkpoint (has {list(self.cfg.domains)})")
