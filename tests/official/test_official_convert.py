@@ -130,3 +130,30 @@ def test_cli_convert_official(tmp_path, capsys):
 
 def test_namespace_and_set_are_the_only_extra_globals():
     assert set(ALLOWED_GLOBALS) == {argparse.Namespace, set}
+
+
+def test_two_domain_checkpoint_keeps_each_domains_statistics(tmp_path):
+    """A droid+behavior checkpoint: statistics rows per domain; 'droid' data use the droid row."""
+    from fixture_data import clip_inputs, reference
+
+    from pointworld.model.official.convert import load_converted
+
+    ckpt = _release()
+    ckpt["data_contract"]["domains"] = ["droid", "behavior"]
+    for name in ("norm_stats_per_step_mean", "norm_stats_per_step_var", "robot_norm_mean", "robot_norm_var",
+                 "scene_norm_mean", "scene_norm_var"):  # fmt: skip
+        row = ckpt["model"][name]
+        ckpt["model"][name] = torch.cat([row, row * 1.5 + (0.01 if name.endswith("mean") else 0.0)])
+    torch.save(ckpt, tmp_path / "two.pt")
+    model = load_converted(convert_checkpoint(tmp_path / "two.pt", tmp_path / "out"))
+    assert model.cfg.domains == ("droid", "behavior") and model.real_domain == "droid"
+    x = clip_inputs("unique_voxel")
+    with torch.no_grad():
+        droid = model(x)["pred_norm"]
+        x.domain = "behavior"
+        behavior = model(x)["pred_norm"]
+    assert (droid - reference()["unique_voxel/out/pred_norm"]).abs().max() < 1e-4
+    assert (behavior - droid).abs().max() > 1e-2
+    x.domain = "libero"
+    with pytest.raises(ValueError, match="domain"):
+        model(x)
