@@ -56,3 +56,16 @@ def test_truncated_official_shard_is_named(tmp_path, keep):
     damage.truncate(shard, keep)
     with pytest.raises(CorruptFileError, match=r"sample_shard-000000\.tar: truncated tar"):
         list(read_official_shard(shard))
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.97])
+def test_truncated_official_shard_is_named_by_the_random_access_index(tmp_path, keep):
+    """The index ShardDataset uses for official folders (issue 12) must not read a torn shard as shorter."""
+    from pointworld.data.official_shards import OfficialShardIndex
+
+    shutil.copy(FIXTURE / "sample_shard-000000.tar", tmp_path / "sample_shard-000000.tar")
+    whole = len(OfficialShardIndex(tmp_path))
+    assert whole > 0
+    damage.truncate(tmp_path / "sample_shard-000000.tar", keep)
+    with pytest.raises(CorruptFileError, match=r"sample_shard-000000\.tar: truncated tar"):
+        OfficialShardIndex(tmp_path)

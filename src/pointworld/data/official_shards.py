@@ -142,13 +142,10 @@ def _load_npy(data: bytes, where: str) -> np.ndarray:
 def _records(path: Path) -> Iterator[tuple[str, dict[str, bytes]]]:
     """(key, {field: bytes}) per record, in file order (members of a record are contiguous)."""
     key, fields = None, {}
-    size = path.stat().st_size
     with tarfile.open(path) as tar:
-        for member in tar:
+        for member in _checked_members(path, tar):
             if not member.isfile():
                 continue
-            if member.offset_data + member.size > size:  # tarfile reads a torn member without complaint
-                raise CorruptFileError(path, f"truncated tar (member {member.name!r} runs past the end)")
             base = member.name.rsplit("/", 1)[-1]
             if "." not in base:
                 raise ValueError(f"{path}: member {member.name!r} has no '<key>.<field>' name")
@@ -160,14 +157,23 @@ def _records(path: Path) -> Iterator[tuple[str, dict[str, bytes]]]:
             if f in fields:
                 raise ValueError(f"{path}: record {k!r} has member {f!r} twice")
             fields[f] = tar.extractfile(member).read()
-        end = tar.offset
-    with open(path, "rb") as fh:  # a tar cut at a member boundary reads as whole: its end marker is missing
-        fh.seek(end)
-        marker = fh.read(2 * tarfile.BLOCKSIZE)
-    if len(marker) < 2 * tarfile.BLOCKSIZE or marker.count(0) != len(marker):
-        raise CorruptFileError(path, f"truncated tar (no end-of-archive marker at byte {end})")
     if key is not None:
         yield key, fields
+
+
+def _checked_members(path: Path, tar: tarfile.TarFile) -> Iterator[tarfile.TarInfo]:
+    """The members of an open tar, raising CorruptFileError for a torn one: tarfile reads a member cut short,
+    and a tar cut at a member boundary, as whole (issue 15)."""
+    size = path.stat().st_size
+    for member in tar:
+        if member.offset_data + member.size > size:
+            raise CorruptFileError(path, f"truncated tar (member {member.name!r} runs past the end)")
+        yield member
+    with open(path, "rb") as fh:  # a whole tar ends with two zero blocks after its last member
+        fh.seek(tar.offset)
+        marker = fh.read(2 * tarfile.BLOCKSIZE)
+    if len(marker) < 2 * tarfile.BLOCKSIZE or marker.count(0) != len(marker):
+        raise CorruptFileError(path, f"truncated tar (no end-of-archive marker at byte {tar.offset})")
 
 
 def decode_record(key: str, fields: dict[str, bytes], where: str = "") -> OfficialClip:
@@ -426,9 +432,9 @@ class OfficialShardIndex:
         self.files = official_shard_files(self.root)
         self._records: list[tuple[int, str, dict[str, tuple[int, int]]]] = []
         for i, path in enumerate(self.files):
-            with tarfile.open(path) as tar:
+            with reading(path, "official WebDataset shard"), tarfile.open(path) as tar:
                 spans: dict[str, dict[str, tuple[int, int]]] = {}
-                for m in tar:
+                for m in _checked_members(path, tar):
                     if m.isfile():
                         key, name = m.name.rsplit("/", 1)[-1].split(".", 1)
                         spans.setdefault(key, {})[name] = (m.offset_data, m.size)
