@@ -127,3 +127,19 @@ def test_damaged_episode_summary_is_named(tmp_path):
     (out / "done.json").write_text("{trunc")
     with pytest.raises(CorruptFileError, match="done.json: not a valid episode summary .*annotate the episode again"):
         annotate_episode(tmp_path / "no-episode", out, progress=False)
+
+
+def test_benchmark_resume_skips_damaged_episode_lines(tmp_path):
+    """`plan bench` resumes from its episodes file: torn, binary or non-object lines are skipped, whole
+    ones with the same settings are kept."""
+    import json
+
+    from pointworld.plan.bench import _load_done
+
+    good = {"family": "push_box", "index": 0, "dynamics": "oracle", "mode": "open_loop", "settings": {"k": 1}}
+    other = dict(good, index=1, settings={"k": 2})
+    path = tmp_path / "episodes.jsonl"
+    path.write_bytes(json.dumps(good).encode() + b"\n[1, 2]\n\xff\xfe\x00garbage\n" + json.dumps(other).encode()
+                     + b"\n" + json.dumps(dict(good, index=2)).encode()[:20])
+    done = _load_done(path, {"k": 1})
+    assert list(done) == [("push_box", 0, "oracle", "open_loop")]

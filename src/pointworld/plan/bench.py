@@ -51,12 +51,12 @@ def _load_done(path: Path, settings: dict[str, Any]) -> dict[tuple, dict[str, An
     done = {}
     if not path.is_file():
         return done
-    for line in path.read_text().splitlines():
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
             r = json.loads(line)
         except json.JSONDecodeError:
-            continue  # a line cut by an interruption
-        if r.get("settings") == settings:
+            continue  # a line cut by an interruption (or damaged bytes)
+        if isinstance(r, dict) and r.get("settings") == settings:
             done[_key(r)] = r
     return done
 
