@@ -172,3 +172,16 @@ def test_damaged_training_record_beside_a_checkpoint_is_named(world, tmp_path, c
     (folder / "training.json").write_bytes(content)
     with pytest.raises(CorruptFileError, match="training.json: not a valid training record"):
         checkpoint_preprocess(folder)
+
+
+def test_rerun_of_a_finished_run_rewrites_a_damaged_final_model(world, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(world / "run", run)
+    damage.truncate(run / "model.safetensors", 0.5)
+    checkpoints = damage.snapshot(run / "checkpoints")
+    assert main(_train_argv(world / "data", run)) == 0
+    assert "damaged final model" in capsys.readouterr().err
+    a, _, _ = load_checkpoint(world / "run" / "model.safetensors")
+    b, _, _ = load_checkpoint(run / "model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert damage.snapshot(run / "checkpoints") == checkpoints  # nothing retrained, nothing re-saved

@@ -240,6 +240,20 @@ class Trainer:
             )
         return None
 
+    def _final_model_intact(self) -> bool:
+        """Whether the run folder's model.safetensors exists and decodes; a damaged one is written again from
+        the final checkpoint (every rank reads the same file, so all decide alike)."""
+        path = self.out / "model.safetensors"
+        if not path.exists():
+            return False
+        try:
+            load_checkpoint(path)
+        except CorruptFileError as exc:
+            if self.info.is_main:
+                print(f"pointworld train: warning: damaged final model {exc}; writing it again", file=sys.stderr)
+            return False
+        return True
+
     def resume(self) -> bool:
         """Load the newest good checkpoint in the run folder, if any. Returns whether it resumed."""
         folder = self.out / "checkpoints"
@@ -395,7 +409,7 @@ class Trainer:
                     last_eval = self._evaluate()
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save()
-            if self.resumed_from != cfg.steps or not (self.out / "model.safetensors").exists():
+            if self.resumed_from != cfg.steps or not self._final_model_intact():
                 last_eval = self._evaluate() or last_eval
                 meta = {k: v for k, v in self._meta().items() if k != "data"}  # collective: every rank
                 if main:
