@@ -340,15 +340,19 @@ class SubMConv3d(nn.Module):
 
 
 TABLE_MAX_CHANNELS = 128
-"""Widest float32 conv (max of C_in, C_out) that takes the table path on a level with shared voxels."""
+"""Widest float32 conv (max of C_in, C_out) that takes the table path in inference."""
+TABLE_MIN_ROWS = 16384
+"""Fewest rows (points or voxels) of a level where a float32 inference conv takes the table path."""
 
 
 def _use_table(c_in: int, c_out: int, nbr: VoxelNeighbours, dtype: torch.dtype) -> bool:
-    """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py): in bf16
-    inference, GEMMs on AMX gain more from one large GEMM than they lose to the table's ~3x multiply-adds, at
-    every width (not so in bf16 training, where the pair path is faster); in float32 the pair path wins on clouds
-    with one point per voxel (forward and backward), the table path on narrow convs over levels where many points
-    share voxels (PointWorld's full-resolution level)."""
+    """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py, process CPU
+    time): with gradients, the pair path in float32 and in bf16 (its backward moves less memory); in bf16
+    inference the table path at every width (bf16 GEMMs on AMX gain more from one large GEMM than they lose to the
+    table's ~3x multiply-adds); in float32 inference the table path on large levels of narrow convs (batched
+    planning candidates), the pair path otherwise (e.g. the wide coarse levels of the PTv3 default config)."""
+    if torch.is_grad_enabled():
+        return False
     if dtype in (torch.bfloat16, torch.float16):
-        return not torch.is_grad_enabled()
-    return not nbr.one_point_per_voxel and max(c_in, c_out) <= TABLE_MAX_CHANNELS
+        return True
+    return max(c_in, c_out) <= TABLE_MAX_CHANNELS and nbr.num_rows >= TABLE_MIN_ROWS
