@@ -185,3 +185,20 @@ def test_rerun_of_a_finished_run_rewrites_a_damaged_final_model(world, tmp_path,
     b, _, _ = load_checkpoint(run / "model.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert damage.snapshot(run / "checkpoints") == checkpoints  # nothing retrained, nothing re-saved
+
+
+def test_resume_survives_a_log_with_torn_and_zero_filled_rows(world, tmp_path, capsys):
+    """A power loss can leave NUL blocks at the end of an appended file; csv refuses NUL bytes."""
+    import csv
+
+    run = tmp_path / "run"
+    shutil.copytree(world / "run", run)
+    (run / "model.safetensors").unlink()
+    checkpoints = dict(list_checkpoints(run / "checkpoints"))
+    checkpoints[4].unlink()  # resume from step 3: the log's step-4 row must go, steps 1-3 stay
+    whole = (run / "log.csv").read_bytes()
+    (run / "log.csv").write_bytes(whole + b"\x00" * 700 + b"5,1.0,\xff\xfe")
+    assert main(_train_argv(world / "data", run)) == 0
+    with (run / "log.csv").open(newline="") as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps == [1, 2, 3, 4]  # 1-3 kept from before, 4 logged again by the resumed run

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import sys
 import time
@@ -74,9 +75,11 @@ class CsvLog:
     def truncate_after(self, step: int) -> None:
         if not self.path.exists():
             return
-        with self.path.open(newline="") as f:
-            # A kill during an append can leave a torn last row: keep only complete rows up to `step`.
-            rows = [r for r in csv.DictReader(f) if _complete(r, self.columns) and int(r["step"]) <= step]
+        # A kill during an append can leave a torn last row, a power loss zero-filled blocks (NUL bytes, which
+        # csv refuses): read what decodes, drop NULs, keep only complete rows up to `step`.
+        text = self.path.read_text(encoding="utf-8", errors="replace").replace("\0", "")
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        rows = [r for r in reader if _complete(r, self.columns) and int(r["step"]) <= step]
         text = ",".join(self.columns) + "\n" + "".join(",".join(r[c] for c in self.columns) + "\n" for r in rows)
         atomic_write_text(self.path, text)
 
