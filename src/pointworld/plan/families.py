@@ -252,7 +252,7 @@ def _fold_cloth(rng: np.random.Generator) -> Layout:
 
     rpy = Rotation.from_rotvec(math.pi * np.r_[axis, 0.0]).as_euler("xyz")
     # Task points: the cloth near the grasped corner (z > 3 mm leaves out the table under it).
-    r = 2.0 * spacing
+    r = 1.2 * spacing
     lo, hi = np.r_[corner - r, 0.003], np.r_[corner + r, 0.1]
     task = {"select": {"box": {"min": lo.tolist(), "max": hi.tolist()}},
             "target": {"transform": {"translation": [0, 0, 0.006], "rotation_rpy": rpy.tolist(),
