@@ -86,18 +86,18 @@ def test_sigma_schedule_and_profiles():
         MPPIConfig(beta=0.0)
 
 
-def test_shift_nominal_rebases_the_remaining_path():
+def test_shift_nominal_rebases_the_remaining_path_on_a_shorter_horizon():
     cfg = PAPER
-    basis = SplineBasis.for_config(cfg)
     u = torch.zeros(cfg.num_knots, 6, dtype=torch.float64)
     u[:, 0] = torch.tensor([0.5, 1.0, 1.5, 2.0])  # a steady +x motion
     shifted = shift_nominal(u, 10, cfg)
-    old = basis.offsets(u[None])[0, :, 0]
-    new = basis.offsets(shifted[None])[0, :, 0]
+    old = SplineBasis.for_config(cfg).offsets(u[None])[0, :, 0]  # (31,)
+    new = SplineBasis.for_config(dataclasses.replace(cfg, horizon=20)).offsets(shifted[None])[0, :, 0]  # (21,)
     assert abs(float(new[0])) < 1e-9
-    # the shifted path continues the old one from frame 10 (up to the least-squares fit) and ends where it did
-    assert torch.allclose(new[:15], old[10:25] - old[10], atol=0.08)
-    assert abs(float(new[-1] - (old[-1] - old[10]))) < 0.08
+    # the shifted plan continues the old one from frame 10 to its end (up to the least-squares fit)
+    assert torch.allclose(new, old[10:] - old[10], atol=0.05)
+    with pytest.raises(ValueError, match="steps"):
+        shift_nominal(u, 30, cfg)
 
 
 class PointEnv:
@@ -137,6 +137,7 @@ def test_episode_open_loop_and_replanning_execute_the_whole_horizon():
     scene, task = observe(env2)
     replan = run_episode(env2, scene, task, rel, cfg, replan_every=10, observe=observe)
     assert len(replan.plans) == 3 and env2.executed == [10, 10, 10]
+    assert [len(p.predicted) for p in replan.plans] == [30, 20, 10]  # shrinking horizon
     assert np.linalg.norm(env2.pose[:3, 3] - goal[0]) < np.linalg.norm(goal[0])  # moved toward the goal
     with pytest.raises(ValueError, match="observe"):
         run_episode(PointEnv(), scene, task, rel, cfg, replan_every=10)

@@ -14,11 +14,14 @@ to it in batches of cfg.batch_size. Time is split into dynamics time and planner
 candidate poses, IK residuals, costs, weighting) and logged per iteration.
 
 Replanning (run_episode with replan_every < horizon): execute the first steps, observe the task points
-again, shift the nominal by the executed steps (refit by least squares on the spline basis), replan.
+again, shift the nominal by the executed steps (refit by least squares on the spline basis) and replan
+over the remaining steps (a shrinking horizon: every plan aims at the episode's last step, where success
+is judged), with cfg.replan_iterations iterations.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -200,17 +203,19 @@ def plan_mppi(
 
 
 def shift_nominal(nominal: torch.Tensor, steps: int, cfg: MPPIConfig) -> torch.Tensor:
-    """The warm start after executing `steps` of a plan: the nominal's offsets from frame `steps` on, re-based
-    so that frame `steps` is the new zero, held at the end for `steps` more frames, refit to control points.
+    """The warm start after executing `steps` of a plan of cfg.horizon steps: the nominal's offsets from frame
+    `steps` to the end, re-based so that frame `steps` is the new zero, refit (least squares) to the control
+    points of a plan over the remaining cfg.horizon − steps steps (a shrinking horizon, so every replan aims
+    at the same final step as the first plan).
 
     Rotation offsets are re-based by subtracting rotation vectors (exact for rotations about one axis, a
     first-order approximation otherwise; the warm start only seeds the next plan)."""
-    if not 0 < steps <= cfg.horizon:
-        raise ValueError(f"steps: must lie in [1, horizon = {cfg.horizon}], got {steps}")
-    basis = SplineBasis.for_config(cfg)
-    off = basis.offsets(nominal[None].to(torch.float64))[0]  # (L + 1, D)
-    tail = torch.cat([off[steps:], off[-1:].expand(steps, -1)]) - off[steps]  # (L + 1, D)
-    return basis.fit(tail[None])[0]
+    if not 0 < steps < cfg.horizon:
+        raise ValueError(f"steps: must lie in [1, horizon - 1 = {cfg.horizon - 1}], got {steps}")
+    off = SplineBasis.for_config(cfg).offsets(nominal[None].to(torch.float64))[0]  # (L + 1, D)
+    tail = off[steps:] - off[steps]  # (L - steps + 1, D)
+    remaining = SplineBasis.for_config(dataclasses.replace(cfg, horizon=cfg.horizon - steps))
+    return remaining.fit(tail[None])[0]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -244,8 +249,8 @@ def run_episode(
 
     Open loop (replan_every None or >= horizon): one plan of cfg.horizon steps, all executed. Replanning:
     execute the first `replan_every` steps, call observe(env) -> (scene, task points) for the new state, and
-    replan from the shifted nominal (cfg.for_replan(): cfg.replan_iterations iterations), until cfg.horizon
-    steps have been executed in total. reachability(env)
+    replan from the shifted nominal over the remaining steps (cfg.for_replan(): cfg.replan_iterations
+    iterations), until cfg.horizon steps have been executed in total. reachability(env)
     gives the IK residual callable for the env's current joints (None: no reachability term). Each plan is
     seeded cfg.seed + its index, so episodes repeat exactly.
     """
@@ -257,21 +262,23 @@ def run_episode(
     plans, executed = [], []
     nominal = None
     done = 0
+    plan_cfg = cfg
     while done < cfg.horizon:
         start_pose = env.tcp_pose()
         grip = env.openness() if openness is None else float(openness)
         ik = reachability(env) if reachability is not None else None
         gen = torch.Generator().manual_seed(cfg.seed + len(plans))
-        plan_cfg = cfg if not plans else cfg.for_replan()
         result = plan_mppi(scene, start_pose, grip, dynamics, task, plan_cfg, ik, nominal, gen)
         plans.append(result)
-        n = min(step, cfg.horizon - done)
+        n = min(step, plan_cfg.horizon)
         executed.append(env.execute(result.plan.poses[0, 1 : n + 1], result.plan.openness[0, 1 : n + 1]))
         done += n
         if progress is not None:
             progress(f"plan {len(plans)}: cost {result.costs['total']:.5f}, {done}/{cfg.horizon} steps executed")
         if done < cfg.horizon:
-            nominal = shift_nominal(result.controls, n, cfg)
+            nominal = shift_nominal(result.controls, n, plan_cfg)
+            # shrinking horizon: the replan ends where the episode ends
+            plan_cfg = dataclasses.replace(cfg.for_replan(), horizon=cfg.horizon - done)
             scene, task = observe(env)
     return EpisodeResult(
         plans=plans,
