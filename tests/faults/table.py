@@ -111,6 +111,19 @@ def checkpoint_rows(tmp: Path) -> list[str]:
                 damage.truncate(path, 0.9)
         code, msg = _run(t._train_argv(tmp / "data", run), tmp)
         rows.append(_row("training checkpoint (resume)", case, "train ... --out RUN", code, msg))
+    for kind, case in (("final model.safetensors", "truncated (run finished)"),
+                       ("log.csv", "NUL-filled and binary tail")):
+        run = tmp / "resume"
+        shutil.rmtree(run, ignore_errors=True)
+        shutil.copytree(tmp / "run", run)
+        if kind == "log.csv":
+            (run / "model.safetensors").unlink()
+            with open(run / "log.csv", "ab") as f:
+                f.write(b"\x00" * 700 + b"5,1.0,\xff\xfe")
+        else:
+            damage.truncate(run / "model.safetensors", 0.5)
+        code, msg = _run(t._train_argv(tmp / "data", run), tmp)
+        rows.append(_row(kind, case, "train ... --out RUN", code, msg or "(resumed; complete rows kept)"))
     return rows
 
 
