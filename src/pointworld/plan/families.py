@@ -93,6 +93,11 @@ def _top_down(pos, yaw: float) -> np.ndarray:
 CLOTH_GRID = 5
 """fold_cloth: vertices per cloth side. The cloth's in-plane stiffness is a membrane elasticity rather than
 edge equality constraints: 5 x 5 with elasticity costs about half of 6 x 6 with edge equalities per step."""
+RIGID_TIMESTEP = 0.005
+"""Physics step (s) of the scenes without deformables (10 steps per 20 Hz tick). The arm servos and contacts are
+stable there, and the oracle (1500 steps per candidate at the sim scenes' 2 ms) gets 2.5x fewer steps; scenes
+with flexes keep the 2 ms step their explicit elasticity needs. Oracle and executor share the model, so they
+agree exactly either way."""
 FLEX_BIT = 2
 """Collision bit of deformables and of the invisible floor plane they rest on (see _spec)."""
 
@@ -102,6 +107,8 @@ def _spec(rng: np.random.Generator, flex_xml: str = "") -> mujoco.MjSpec:
     collide with (flex-plane contacts cost a fifth of flex-box ones), and the CG solver."""
     spec = base_spec(flex_xml)
     add_table(spec, rng)
+    if not flex_xml:
+        spec.option.timestep = RIGID_TIMESTEP
     if flex_xml:
         # CG instead of Newton: with the flex's ~100 extra dofs Newton's dense factorisation costs twice as much.
         spec.option.solver = mujoco.mjtSolver.mjSOL_CG
