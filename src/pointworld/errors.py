@@ -33,39 +33,20 @@ class CorruptFileError(ValueError):
         super().__init__(f"{self.path}: {problem}")
 
 
-def _decode_errors() -> tuple[type[BaseException], ...]:
-    """Exception types that mean "these bytes do not decode", from the libraries our readers use."""
-    kinds: list[type[BaseException]] = [
-        json.JSONDecodeError,
-        UnicodeDecodeError,
-        tarfile.TarError,
-        zipfile.BadZipFile,
-        zlib.error,
-        struct.error,
-        EOFError,
-        KeyError,  # a missing member, tensor or metadata key
-        IndexError,
-        TypeError,  # JSON of the wrong shape (a list where an object was expected, ...)
-        AttributeError,  # .get on JSON that is not an object
-        ValueError,  # numpy reshape / dtype errors, int("x"), ...
-    ]
-    with contextlib.suppress(ImportError):
-        from safetensors import SafetensorError
-
-        kinds.append(SafetensorError)
-    return tuple(kinds)
+# Failures only bad bytes cause, and failures of content of the wrong shape (a missing member, tensor or
+# key; JSON of the wrong type; numpy reshape / dtype errors), which inside a reader also mean a bad file.
+_BAD_BYTES = (json.JSONDecodeError, UnicodeDecodeError, tarfile.TarError, zipfile.BadZipFile, zlib.error)
+_BAD_CONTENT = (struct.error, EOFError, KeyError, IndexError, TypeError, AttributeError, ValueError)
 
 
 def undecodable_errors() -> tuple[type[BaseException], ...]:
-    """The decode failures that only bad bytes cause (no KeyError / TypeError, which are also bugs):
-    what the CLI reports as a damaged file even when a reader forgot to wrap them."""
-    kinds: list[type[BaseException]] = [json.JSONDecodeError, UnicodeDecodeError, tarfile.TarError,
-                                        zipfile.BadZipFile, zlib.error]
-    with contextlib.suppress(ImportError):
+    """The decode failures only bad bytes cause (with safetensors' own error type): what the CLI reports as a
+    damaged file even when a reader forgot to wrap them. KeyError / TypeError are left out: also bugs."""
+    try:
         from safetensors import SafetensorError
-
-        kinds.append(SafetensorError)
-    return tuple(kinds)
+    except ImportError:
+        return _BAD_BYTES
+    return (*_BAD_BYTES, SafetensorError)
 
 
 @contextlib.contextmanager
@@ -80,7 +61,7 @@ def reading(path: str | os.PathLike, what: str, hint: str = "") -> Iterator[None
         yield
     except (CorruptFileError, FileNotFoundError):
         raise
-    except _decode_errors() as exc:
+    except (*undecodable_errors(), *_BAD_CONTENT) as exc:
         detail = str(exc).strip() or type(exc).__name__
         if isinstance(exc, KeyError):
             detail = f"missing {detail}"
