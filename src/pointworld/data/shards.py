@@ -42,7 +42,8 @@ Precision of the lossy fields (*) (everything else round-trips bit-exactly; JSON
 - flows are cast to float32 (the type's documented dtype); float32 input is stored exactly.
 
 The manifest (`manifest.json`, rewritten atomically after every finished shard) lists each shard's
-file name, clip count, clip ids (in record order), each clip's domain, sha256 and byte size, plus
+file name, clip count, clip ids (in record order), each clip's domain and category, the shard's sha256
+and byte size, each record's CRC-32 (`clip_digests`, checked by every reader before decoding), plus
 totals (clips, bytes, per-domain and per-`metadata["category"]` counts) and the caller's free-form
 `stats`. Shard files are written under a temporary name, fsynced and renamed, so a reader never
 sees a half-written shard. Identical clips written in the same order give byte-identical shards:
@@ -111,8 +112,9 @@ def shard_file_name(prefix: str, index: int) -> str:
 RECORD_DIGEST = "crc32"
 """Per-record digest the manifest stores (`clip_digests`) and readers check as they stream. CRC-32
 catches every burst error up to 32 bits and random damage with odds 1 - 2^-32 at ~4 GB/s, where sha256
-(kept for whole shards, which `pointworld data verify` checks) runs at ~0.6 GB/s here; not a defence
-against deliberate tampering (benchmarks/shard_read.py measures the cost)."""
+(kept for whole shards, which `pointworld data verify` checks) runs at 0.6-1.7 GB/s here; not a defence
+against deliberate tampering. benchmarks/shard_read.py: 0.09 % of data loading for compact records, 1.9 %
+for plain ones (sha256 per record: 5.3 %)."""
 
 
 def record_digest(fields: dict[str, bytes]) -> str:
