@@ -202,3 +202,20 @@ def test_resume_survives_a_log_with_torn_and_zero_filled_rows(world, tmp_path, c
     with (run / "log.csv").open(newline="") as f:
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps == [1, 2, 3, 4]  # 1-3 kept from before, 4 logged again by the resumed run
+
+
+def test_damaged_config_json_is_named_when_the_weights_carry_no_config(world, tmp_path, capsys):
+    """Weights written without metadata (other tools) take their config from config.json beside them (the
+    demo's loader, model.inference.load_model; eval wants the config in the metadata)."""
+    from safetensors.torch import load_file, save_file
+
+    from pointworld.model.inference import load_model
+
+    folder = tmp_path / "bare"
+    folder.mkdir()
+    save_file(load_file(str(world / "pw" / "model.safetensors")), str(folder / "model.safetensors"))
+    shutil.copy(world / "pw" / "config.json", folder / "config.json")
+    assert load_model(folder).cfg.horizon == 3  # intact: the config comes from config.json
+    damage.truncate(folder / "config.json", 0.5)
+    assert main(["demo", "--checkpoint", str(folder), "--out", str(tmp_path / "demo")]) == 1
+    damage.assert_one_line_error(capsys.readouterr().err, "demo", folder / "config.json", "not a valid model config")
