@@ -95,9 +95,12 @@ def test_damaged_checkpoint_fails_eval_and_demo_in_one_line(world, tmp_path, cap
     out, err = capsys.readouterr()
     assert out == ""
     damage.assert_one_line_error(err, "eval", weights, words)
-    if fmt == "inference":  # the demo reads PointWorld checkpoints (a GBND run is refused before reading)
+    if fmt == "inference":  # demo and planner read PointWorld checkpoints (a GBND run is refused before reading)
         assert main(["demo", "--checkpoint", str(folder), "--out", str(tmp_path / "demo")]) == 1
         damage.assert_one_line_error(capsys.readouterr().err, "demo", weights, words)
+        assert main(["plan", "run", "--family", "push_box", "--dynamics", "model", "--checkpoint", str(folder),
+                     "--out", str(tmp_path / "plan")]) == 1
+        damage.assert_one_line_error(capsys.readouterr().err, "plan run", weights, words)
     assert damage.snapshot(folder) == before
 
 
