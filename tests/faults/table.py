@@ -97,6 +97,9 @@ def checkpoint_rows(tmp: Path) -> list[str]:
             if src == "pw":
                 code, msg = _run(["demo", "--checkpoint", str(folder), "--out", str(tmp / "demo")], tmp)
                 rows.append(_row(fmt, case, "demo --checkpoint DIR", code, msg))
+                code, msg = _run(["plan", "run", "--family", "push_box", "--dynamics", "model", "--checkpoint",
+                                  str(folder), "--out", str(tmp / "plan")], tmp)
+                rows.append(_row(fmt, case, "plan run --checkpoint DIR", code, msg))
     for case in ("newest truncated, one before flipped", "every checkpoint truncated"):
         run = tmp / "resume"
         shutil.rmtree(run, ignore_errors=True)
