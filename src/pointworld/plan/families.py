@@ -1,19 +1,19 @@
 """The A.9.3 benchmark task families rebuilt in MuJoCo, with the Panda + 2F-85 (`pointworld.plan.env.ArmEnv`).
 
     family        scene                                        start                 success (judged by the simulator)
-    push_box      one box on the table                         gripper closed, 8 cm  >= 80 % of the box's task points
-                                                               behind the box        within 3 cm of their targets
+    push_box      one box on the table                         gripper closed, 1.5   >= 80 % of the box's points within
+                                                               cm behind the box     3 cm of their targets (8-12 cm)
     push_book     one book lying flat                          same                  same, for the book
-    close_drawer  a cabinet whose drawer is 55-85 % open       closed, in front of   drawer slide within 1 cm of closed
-                                                               the drawer front      (where the front meets the cabinet)
-    open_door     a door frame whose panel swings away from    closed, in front of   hinge angle within 0.15 rad of the
-                  the robot, ajar by 0.1-0.25 rad              the free edge         target (start + 0.6 rad)
-    fold_cloth    a cloth, one corner pre-grasped and lifted   holding the corner    >= 80 % of the corner region's pts
-                                                                                     within 3 cm of their folded targets
+    close_drawer  a cabinet whose drawer is 55-85 % open       closed, 7 cm in       drawer slide within 1 cm of closed
+                                                               front of the drawer   (where the front meets the cabinet)
+    open_door     a door panel on a hinge post, ajar by        closed, 5 cm in       hinge angle within 0.15 rad of the
+                  0.1-0.25 rad, swinging away from the robot   front of the panel    target (start + 0.6 rad)
+    fold_cloth    a 5 x 5 cloth, one corner pre-grasped        holding the corner    >= 80 % of the points by the corner
+                                                                                     within 3 cm of the folded positions
     place_soft    a soft cube, pre-grasped and lifted 5 cm     holding the cube      >= 80 % of the cube's points within
                                                                                      3 cm of the placed targets
-    sweep_tool    a 20 cm stick held horizontally near the     holding the stick     >= 80 % of the puck's points within
-                  table, a puck in front of it                                       3 cm of their targets
+    sweep_tool    a T-shaped stick held with its 20 cm head    holding the stick,    >= 80 % of the puck's points within
+                  near the table, a puck in front of it        2 cm behind the puck  3 cm of their targets (8-12 cm)
 
 Pre-grasped starts (A.9.2: deformable and tool tasks) are modelled as perfect grasps: the stick is a rigid
 child body of the 2F-85 (fingers closed on it, contacts between them excluded), the cloth corner and the
@@ -22,7 +22,7 @@ the held deformable. Held objects stay held for the whole episode (no task relea
 
 Initial configurations: configuration `index` of (family, seed) is drawn from a generator seeded by
 SeedSequence([seed, family number, index, attempt]) before any planning; an attempt is kept only when the
-IK reaches the start pose and the poses the task needs (approach and goal poses, see `_needed_poses`) within
+IK reaches the start pose and the poses the task needs (`Layout.needed`: goal, fold or place poses) within
 1 mm / 0.01 rad, otherwise the next attempt is drawn ("checked kinematically feasible", A.9.3). Ten per
 family (CONFIGURATIONS), the same every run.
 """
@@ -138,8 +138,8 @@ def _rigid_push(rng: np.random.Generator, shape: str, name: str) -> Layout:
     d = _push_dir(rng)
     dist = float(rng.uniform(0.08, 0.12))
     height = max(0.015, min(info.half_height, 0.03))
-    # Start 3 cm (plus the fingers' half thickness) behind the face the push direction meets.
-    reach = _support(info, -d) + 0.04
+    # Start 1.5 cm (plus the fingers' half thickness) behind the face the push direction meets.
+    reach = _support(info, -d) + 0.025
     start = _top_down(np.r_[xy, 0.0] - reach * d + [0, 0, height], math.atan2(d[1], d[0]))
     goal = _top_down(np.r_[xy, 0.0] + (dist - reach + 0.03) * d + [0, 0, height], math.atan2(d[1], d[0]))
     task = {"select": {"object": name},
@@ -312,7 +312,8 @@ def _sweep_tool(rng: np.random.Generator) -> Layout:
     yaw = math.atan2(d[1], d[0])
     stick_z = 0.012
     grip_h = 0.06  # the TCP holds the stick's middle this far above it... the stick hangs below the fingers
-    start_pos = np.r_[xy, 0.0] - (puck.radius + 0.05) * d + [0, 0, stick_z + grip_h]
+    # The stick's head (1 cm radius) starts 2 cm behind the puck.
+    start_pos = np.r_[xy, 0.0] - (puck.radius + 0.03) * d + [0, 0, stick_z + grip_h]
     start = _top_down(start_pos, yaw)
     goal = _top_down(np.r_[xy, 0.0] + (dist - puck.radius - 0.02) * d + [0, 0, stick_z + grip_h], yaw)
     stick = ObjectInfo("stick", "rigid", "stick", np.r_[start_pos[:2], stick_z], 0.01, 0.1, True,
