@@ -559,7 +559,7 @@ def verify_shards(root: str | os.PathLike) -> dict[str, Any]:
     """Check every shard against the manifest (size, sha256, clip ids) and decode every record.
 
     Returns a summary {root, num_shards, num_clips, total_bytes, domains}; the first problem raises
-    ValueError naming the file and what is wrong.
+    CorruptFileError naming the file and what is wrong.
     """
     root = Path(root)
     manifest = load_manifest(root)
@@ -567,32 +567,23 @@ def verify_shards(root: str | os.PathLike) -> dict[str, Any]:
     total = 0
     for entry in manifest["shards"]:
         path = root / entry["file"]
-        if not path.is_file():
-            raise ValueError(f"{entry['file']}: listed in the manifest but the file is missing")
-        size = path.stat().st_size
-        if size != entry["bytes"]:
-            raise ValueError(
-                f"{entry['file']}: size {size} bytes, manifest says {entry['bytes']} (truncated?)"
-            )
+        check_shard_sizes(root, {"shards": [entry]})
         digest = _sha256_file(path)
         if digest != entry["sha256"]:
-            raise ValueError(
-                f"{entry['file']}: checksum mismatch (sha256 {digest}, manifest {entry['sha256']})"
-            )
+            raise CorruptFileError(path, f"checksum mismatch (sha256 {digest}, manifest {entry['sha256']})")
         ids = []
         for clip in read_shard(path, entry.get("clip_digests")):
             ids.append(clip.clip_id)
             total += 1
         if ids != entry["clip_ids"]:
-            raise ValueError(f"{entry['file']}: holds clips {ids}, manifest lists {entry['clip_ids']}")
+            raise CorruptFileError(path, f"holds clips {ids}, manifest lists {entry['clip_ids']}")
         dup = seen.intersection(ids)
         if dup:
-            raise ValueError(f"{entry['file']}: clip ids {sorted(dup)} also appear in an earlier shard")
+            raise CorruptFileError(path, f"clip ids {sorted(dup)} also appear in an earlier shard")
         seen.update(ids)
     if total != manifest.get("num_clips"):
-        raise ValueError(
-            f"{MANIFEST_NAME}: num_clips {manifest.get('num_clips')} but the shards hold {total}"
-        )
+        got = manifest.get("num_clips")
+        raise CorruptFileError(root / MANIFEST_NAME, f"num_clips {got} but the shards hold {total}")
     return {
         "root": str(root),
         "num_shards": len(manifest["shards"]),
