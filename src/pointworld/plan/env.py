@@ -125,7 +125,13 @@ class ArmEnv:
 
     def renderer(self) -> SceneRenderer:
         if self._renderer is None:
-            self._renderer = SceneRenderer(self.model, IMAGE_WIDTH, IMAGE_HEIGHT)
+            try:
+                self._renderer = SceneRenderer(self.model, IMAGE_WIDTH, IMAGE_HEIGHT)
+            except mujoco.FatalError as e:
+                raise RuntimeError(
+                    "capture: no OpenGL context for offscreen rendering; set MUJOCO_GL=egl (or osmesa) in the "
+                    "environment before mujoco is first imported (the pointworld CLI does)"
+                ) from e
         return self._renderer
 
     # -- robot state ----------------------------------------------------------------------------

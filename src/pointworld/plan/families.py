@@ -137,7 +137,9 @@ def _rigid_push(rng: np.random.Generator, shape: str, name: str) -> Layout:
     info = objects.add_rigid(spec, name, shape, xy, 0.0, float(rng.uniform(-math.pi, math.pi)), rng)
     d = _push_dir(rng)
     dist = float(rng.uniform(0.08, 0.12))
-    height = max(0.015, min(info.half_height, 0.03))
+    # The fingertips sit at the TCP's height: push at mid-height, but no lower than the executor's 12 mm floor
+    # (a thin book's top is at 1.6 cm; fingertips at 1.8 cm ride over it).
+    height = float(np.clip(info.half_height, 0.012, 0.03))
     # Start 1.5 cm (plus the fingers' half thickness) behind the face the push direction meets.
     reach = _support(info, -d) + 0.025
     start = _top_down(np.r_[xy, 0.0] - reach * d + [0, 0, height], math.atan2(d[1], d[0]))
