@@ -41,6 +41,7 @@ from pointworld.plan.ik import PandaIK
 from pointworld.plan.task import Task, resolve_task, task_from_dict
 from pointworld.sim import objects
 from pointworld.sim.arm import ARM_PREFIX, HOME_Q, add_panda, add_task_cameras
+from pointworld.sim.flows import PointAssignment
 from pointworld.sim.gripper import top_down_quat
 from pointworld.sim.objects import ObjectInfo, random_rgba
 from pointworld.sim.scene import add_table, base_spec
@@ -100,6 +101,10 @@ with flexes keep the 2 ms step their explicit elasticity needs. Oracle and execu
 agree exactly either way."""
 FLEX_BIT = 2
 """Collision bit of deformables and of the invisible floor plane they rest on (see _spec)."""
+HELD_BIT = 2
+"""Collision bit of a held rigid tool (collides with bit-1 things: table, free objects; not with the robot)."""
+ROBOT_BIT = 4
+"""Collision bit of the robot's geoms in scenes with a held tool."""
 
 
 def _spec(rng: np.random.Generator, flex_xml: str = "") -> mujoco.MjSpec:
@@ -313,7 +318,7 @@ def _sweep_tool(rng: np.random.Generator) -> Layout:
     dist = float(rng.uniform(0.08, 0.12))
     yaw = math.atan2(d[1], d[0])
     stick_z = 0.012
-    grip_h = 0.06  # the TCP holds the stick's middle this far above it... the stick hangs below the fingers
+    grip_h = 0.06  # the shaft runs this far from the grasp point (TCP) down to the head
     # The stick's head (1 cm radius) starts 2 cm behind the puck.
     start_pos = np.r_[xy, 0.0] - (puck.radius + 0.03) * d + [0, 0, stick_z + grip_h]
     start = _top_down(start_pos, yaw)
@@ -341,8 +346,9 @@ _BUILDERS = {
 
 
 def _add_held_stick(spec: mujoco.MjSpec, info: ObjectInfo) -> None:
-    """The stick as a rigid child of the 2F-85 root: horizontal, across the fingers' closing plane, its centre
-    `grip_height` below the TCP (a tool held by its shaft, whose head sweeps along the table)."""
+    """The T-shaped stick as a rigid child of the 2F-85 root: a shaft held at the TCP pointing down along the
+    fingers, and a `length` head bar `grip_height` below the TCP across the sweep direction (along the closing
+    axis), which sweeps along the table."""
     from pointworld.robots.assets import GRIPPER_ROOT_BODY, GRIPPER_TCP_OFFSET
 
     root = spec.body(ARM_PREFIX + GRIPPER_ROOT_BODY)
@@ -374,24 +380,17 @@ def _compile(layout: Layout, rng: np.random.Generator, family: str) -> ArmEnv:
 
 
 def _exclude_gripper_contacts(env: ArmEnv, body: str) -> None:
-    """No contacts between the held body and the robot (it is held by a perfect grasp)."""
+    """No contacts between the held body and the robot (it is held by a perfect grasp): the held body's geoms
+    get contype HELD_BIT and the robot's ROBOT_BIT, both still colliding with the table and free objects (bit 1)."""
     m = env.model
     b = m.body(body).id
-    for g in range(m.ngeom):
-        if m.geom_bodyid[g] == b:
-            m.geom_contype[g] = 2
-            m.geom_conaffinity[g] = 1
-    _gripper_contype(env, 4)
-
-
-def _gripper_contype(env: ArmEnv, bit: int) -> None:
-    """Robot collision geoms collide with bit-1 things (table, free objects) but not with bit-2 held objects."""
-    m = env.model
     robot = set(env.arm.robot_bodies.tolist())
     for g in range(m.ngeom):
-        if int(m.geom_bodyid[g]) in robot and m.geom_contype[g] and m.body(int(m.geom_bodyid[g])).name != "stick":
-            m.geom_contype[g] = bit
-            m.geom_conaffinity[g] = 1
+        owner = int(m.geom_bodyid[g])
+        if owner == b:
+            m.geom_contype[g], m.geom_conaffinity[g] = HELD_BIT, 1
+        elif owner in robot and m.geom_contype[g]:
+            m.geom_contype[g], m.geom_conaffinity[g] = ROBOT_BIT, 1
 
 
 def rng_for(family: str, seed: int, index: int, attempt: int) -> np.random.Generator:
@@ -502,10 +501,7 @@ def judge_success(env: ArmEnv, task: Task) -> tuple[bool, dict]:
         return bool(err <= s.threshold), {"joint": s.joint, "value": value, "target": s.target, "error": err}
     scene, ids = env.start_scene
     idx, targets = resolve_task(task, scene, ids, env.object_names, env.start_capture.views)
-    cap = env.start_capture
-    a = cap.assignment
-    from pointworld.sim.flows import PointAssignment
-
+    a = env.start_capture.assignment
     sub = PointAssignment(a.body[idx], a.local[idx], a.flex_verts[idx], a.flex_weights[idx], a.flex_offset[idx])
     now = env.point_positions(sub)
     err = np.linalg.norm(now - targets, axis=-1)
