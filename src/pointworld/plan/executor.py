@@ -76,22 +76,23 @@ def interpolate_path(start: np.ndarray, targets: np.ndarray, config: ExecutorCon
     Returns tick poses (S, 4, 4) (the pose each tick commands; the last tick of frame l reaches targets[l]) and
     frame_end (L,) int64, the index of each frame's last tick.
     """
-    ticks, ends = [], []
-    prev = np.asarray(start, dtype=np.float64)
-    for target in targets:
-        dp = target[:3, 3] - prev[:3, 3]
-        rel = Rotation.from_matrix(prev[:3, :3].T @ target[:3, :3]).as_rotvec()  # in the previous TCP frame
-        n = max(config.ticks_per_frame, math.ceil(np.linalg.norm(dp) / config.max_translation - 1e-9),
-                math.ceil(np.linalg.norm(rel) / config.max_rotation - 1e-9))
-        s = np.arange(1, n + 1) / n  # (n,)
-        T = np.tile(np.eye(4), (n, 1, 1))
-        T[:, :3, 3] = prev[:3, 3] + s[:, None] * dp
-        T[:, :3, :3] = prev[:3, :3] @ Rotation.from_rotvec(s[:, None] * rel).as_matrix()
-        T[-1] = target  # exact at the frame end
-        ticks.append(T)
-        ends.append((ends[-1] if ends else -1) + n)
-        prev = target
-    return np.concatenate(ticks), np.asarray(ends, dtype=np.int64)
+    targets = np.asarray(targets, dtype=np.float64)
+    prev = np.concatenate([np.asarray(start, dtype=np.float64)[None], targets[:-1]])  # (L, 4, 4) frame starts
+    dp = targets[:, :3, 3] - prev[:, :3, 3]  # (L, 3)
+    rel = Rotation.from_matrix(np.einsum("lji,ljk->lik", prev[:, :3, :3], targets[:, :3, :3])).as_rotvec()  # (L, 3)
+    n = np.maximum.reduce([
+        np.full(len(targets), config.ticks_per_frame),
+        np.ceil(np.linalg.norm(dp, axis=-1) / config.max_translation - 1e-9).astype(np.int64),
+        np.ceil(np.linalg.norm(rel, axis=-1) / config.max_rotation - 1e-9).astype(np.int64),
+    ])  # (L,) ticks per frame
+    ends = np.cumsum(n) - 1
+    frame = np.repeat(np.arange(len(targets)), n)  # (S,) frame of each tick
+    s = (np.arange(len(frame)) - (ends - n + 1)[frame] + 1) / n[frame]  # (S,) fraction of the frame's motion
+    ticks = np.tile(np.eye(4), (len(frame), 1, 1))
+    ticks[:, :3, 3] = prev[frame, :3, 3] + s[:, None] * dp[frame]
+    ticks[:, :3, :3] = prev[frame, :3, :3] @ Rotation.from_rotvec(s[:, None] * rel[frame]).as_matrix()
+    ticks[ends] = targets  # exact at the frame ends
+    return ticks, ends.astype(np.int64)
 
 
 def steps_per_tick(timestep: float, config: ExecutorConfig) -> int:
