@@ -165,7 +165,8 @@ def main() -> None:
     ap.add_argument("--points", default="1000,3000,12000")
     ap.add_argument("--robot-points", type=int, default=500, help="robot points per step")
     ap.add_argument("--ks", default="1,16,64,256")
-    ap.add_argument("--max-batch", type=int, default=64, help="candidates per forward in the batched-K runs")
+    ap.add_argument("--max-batch", type=int, default=16,
+                    help="candidates per forward in the batched-K runs (per-candidate cost was lowest at 16)")
     ap.add_argument("--batched-repeats", type=int, default=3)
     ap.add_argument("--skip-forward", action="store_true", help="only the batched-K throughput")
     ap.add_argument("--batched-preset", default="tiny")

@@ -140,7 +140,8 @@ def main() -> None:
     for t in threads:
         torch.set_num_threads(t)
         result[f"matmul_2048_threads{t}"] = {
-            "fp32": matmul_seconds(torch.float32), **({"bf16": matmul_seconds(torch.bfloat16)} if bf16_ok else {})
+            "fp32": matmul_seconds(torch.float32),
+            **({"bf16": matmul_seconds(torch.bfloat16)} if bf16_ok else {}),
         }
     for precision in args.precisions.split(","):
         if precision == "bf16" and not bf16_ok:

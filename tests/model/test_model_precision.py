@@ -63,8 +63,19 @@ def test_pack_candidates_equals_collate_clips(rng):
     flows = [dataclasses.replace(clip.robot, positions=clip.robot.positions + np.float32(0.01 * k)) for k in range(3)]
     packed = pack_candidates(clip.scene, flows)
     ref = collate_clips([FlowClip(scene=clip.scene, robot=f, domain="real") for f in flows])
-    for name in ("scene_points", "scene_colors", "scene_normals", "scene_depth_valid", "scene_offsets",
-                 "robot_positions", "robot_normals", "robot_openness", "robot_offsets", "gripper_openness", "is_sim"):
+    for name in (
+        "scene_points",
+        "scene_colors",
+        "scene_normals",
+        "scene_depth_valid",
+        "scene_offsets",
+        "robot_positions",
+        "robot_normals",
+        "robot_openness",
+        "robot_offsets",
+        "gripper_openness",
+        "is_sim",
+    ):
         torch.testing.assert_close(getattr(packed, name), getattr(ref, name), rtol=0, atol=0, msg=name)
 
 
