@@ -57,6 +57,9 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: StereoConfig | None
                          f"{left.dtype} and {right.shape} {right.dtype}")
     if cfg.num_disparities % 16 or cfg.num_disparities <= 0:
         raise ValueError(f"num_disparities: must be a positive multiple of 16, got {cfg.num_disparities}")
+    if left.shape[1] <= cfg.num_disparities + cfg.block_size:
+        raise ValueError(f"num_disparities: {cfg.num_disparities} leaves nothing to match in a {left.shape[1]}-pixel "
+                         "wide image; lower it")
     disp = _matcher(cfg).compute(left, right)  # fixed point, 4 fractional bits
     return disp.astype(np.float32) / 16.0
 
@@ -83,4 +86,6 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, intrinsics: CameraIntrinsi
                  cfg: StereoConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """SGBM depth of a rectified pair: ((H, W) float32 metres, 0 = invalid; (H, W) bool validity)."""
     cfg = cfg or StereoConfig()
+    if not baseline > 0:
+        raise ValueError(f"baseline: expected a positive stereo baseline in metres, got {baseline}")
     return disparity_to_depth(sgbm_disparity(left, right, cfg), intrinsics, baseline, cfg.max_depth)

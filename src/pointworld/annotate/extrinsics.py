@@ -52,6 +52,11 @@ class RefineConfig:
     """Residuals larger than this (m) are ignored (occluded robot, silhouette on background)."""
     zbuffer_tol: float = 0.01
     """A robot point is visible if within this (m) of its pixel's nearest robot point."""
+    interior: int = 0
+    """Only pixels at least this many pixels inside the robot's silhouette (and its depth edges) supervise:
+    stereo depth is least reliable at depth discontinuities. 0 keeps edge pixels too."""
+    interior_jump: float = 0.03
+    """A depth step (m) of the rendered robot within the interior window counts as an edge."""
     max_frames: int = 10
     """Frames used (evenly spread over the episode); more adds little once the robot has moved."""
     robot_points: int = 60000
@@ -104,12 +109,13 @@ def apply_update(T_base_cam: torch.Tensor, delta: torch.Tensor, cfg: RefineConfi
 class RobotPixels:
     """Per camera-frame robot pixels under some extrinsics: observed and predicted depth at each.
 
-    obs, pred: (K,) tensors; cam, frame: (K,) int64 indices of each pixel's camera and frame."""
+    obs, pred: (K,) tensors; cam, frame, point: (K,) int64 indices of each pixel's camera, frame and robot point."""
 
     obs: torch.Tensor
     pred: torch.Tensor
     cam: torch.Tensor
     frame: torch.Tensor
+    point: torch.Tensor
 
 
 def robot_pixels(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
@@ -140,6 +146,13 @@ def robot_pixels(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor
         zimg = torch.where(torch.isinf(zimg), torch.full_like(zimg, 1e6), zimg)
         zmin = -F.max_pool2d(-zimg, 3, stride=1, padding=1)
         nearest = inside & (zk <= zbuf[pix] + 1e-9) & (zk <= zmin.reshape(-1)[pix] + cfg.zbuffer_tol)
+        if cfg.interior > 0:
+            k = 2 * cfg.interior + 1
+            # on the hole-filled z-buffer (points are samples: the raw one has gaps inside the silhouette)
+            zlo = -F.max_pool2d(-zmin, k, stride=1, padding=cfg.interior)
+            zhi = F.max_pool2d(zmin, k, stride=1, padding=cfg.interior)
+            flat = (zhi - zlo).reshape(-1)[pix]
+            nearest &= flat < cfg.interior_jump  # no silhouette (1e6) or depth edge in the window
         obs_near = depth.reshape(-1)[pix]
         lo, hi = cfg.trusted_depth
         keep = nearest & (obs_near >= lo) & (obs_near <= hi)
@@ -151,7 +164,7 @@ def robot_pixels(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor
         # bilinear taps that touch an invalid (0) pixel are unreliable: compare with nearest-neighbour
         keep &= (obs - obs_near).abs() < cfg.gate
     idx = keep.nonzero(as_tuple=True)
-    return RobotPixels(obs[idx], z[idx], idx[0], idx[1])
+    return RobotPixels(obs[idx], z[idx], idx[0], idx[1], idx[2])
 
 
 def reprojection_l1(px: RobotPixels, gate: float | None = None) -> torch.Tensor:

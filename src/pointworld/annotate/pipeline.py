@@ -67,6 +67,8 @@ class AnnotateConfig:
     """Pixels the rendered robot mask grows by (stereo edges fatten the robot)."""
     refine: bool = True
     """Refine the extrinsics (False: use the dataset's)."""
+    min_points: int = 100
+    """A clip keeping fewer tracked points (all cameras) is not written."""
     max_clips: int | None = None
     """Annotate at most this many kept windows per episode (evenly spread); None = all."""
     stereo: StereoConfig = field(default_factory=StereoConfig)
@@ -304,6 +306,9 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
             return json.loads(done.read_text(encoding="utf-8"))
     tic = time.perf_counter()
     ep = load_episode(path)
+    # clip ids come from the (unique) folder name, not the name inside: two copies must not collide
+    ep.metadata = dict(ep.metadata, episode_name=ep.name)
+    ep.name = episode_folder_name(path)
     read_s = time.perf_counter() - tic
     work = out / "work"
     work.mkdir(parents=True, exist_ok=True)
@@ -318,7 +323,7 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
     windows = select_windows(prep, cfg)
     writer = ShardWriter(out, prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD, resume=True)
     bar = tqdm(total=len(windows), desc=f"annotate {ep.name}", unit="clip", disable=not progress, dynamic_ncols=True)
-    kept_points = total_points = 0
+    kept_points = total_points = too_few = 0
     tic_clips = time.perf_counter()
     with writer:
         for w in windows:
@@ -327,11 +332,14 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
                 clip, _ = annotate_clip(prep, w, cfg)
                 kept_points += clip.metadata["points_kept"]
                 total_points += clip.metadata["points_before_dbscan"]
-                writer.write(clip)
+                if clip.metadata["points_kept"] >= cfg.min_points:
+                    writer.write(clip)
+                else:
+                    too_few += 1
             bar.update(1)
     bar.close()
     summary = dict(episode=ep.name, aligned_frames=prep.aligned.num_frames, windows_kept=len(windows),
-                   clips=writer.num_clips, extrinsics=prep.refinement.get("source"),
+                   clips=writer.num_clips, skipped_too_few_points=too_few, extrinsics=prep.refinement.get("source"),
                    l1_before=prep.refinement.get("l1_before"), l1_after=prep.refinement.get("l1_after"),
                    points_kept_fraction=kept_points / total_points if total_points else None,
                    seconds=dict(read=read_s, **prep.timings, clips=time.perf_counter() - tic_clips),

@@ -87,15 +87,16 @@ def dbscan_outliers(positions: np.ndarray, visible: np.ndarray, cfg: PostConfig 
 def normals_over_time(positions: np.ndarray, visible: np.ndarray, camera_center: np.ndarray,
                       cfg: PostConfig | None = None) -> np.ndarray:
     """(T, N, 3) float32 unit normals: per frame toward the camera, then flipped to agree with the previous
-    frame. Invisible points keep their previous frame's normal."""
+    frame. Invisible points keep their previous frame's normal. camera_center: (3,) or per frame (T, 3)."""
     cfg = cfg or PostConfig()
     T, N, _ = positions.shape
+    centers = np.broadcast_to(np.asarray(camera_center, dtype=np.float64), (T, 3))
     out = np.zeros((T, N, 3), np.float32)
     for t in range(T):
         idx = np.nonzero(visible[t])[0] if t > 0 else np.arange(N)
         n = np.zeros((N, 3), np.float32) if t == 0 else out[t - 1].copy()
         if len(idx):
-            n[idx] = estimate_normals(positions[t, idx], cfg.normal_k, cfg.normal_radius, camera_center)
+            n[idx] = estimate_normals(positions[t, idx], cfg.normal_k, cfg.normal_radius, centers[t])
         if t > 0:
             flip = (n * out[t - 1]).sum(-1) < 0
             n[flip] *= -1

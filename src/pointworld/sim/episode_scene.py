@@ -85,7 +85,8 @@ def _add_textures(spec: mujoco.MjSpec, rng: np.random.Generator, count: int = 3)
         textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = f"noise{i}"
         mat.textures = textures
         mat.texuniform = True
-        mat.texrepeat = [6.0, 6.0] if i == 0 else [20.0, 20.0]
+        # texuniform: repeats per metre. Features of 0.5-3 cm stay a few pixels wide at 1 m in a 320 x 180 view
+        mat.texrepeat = [6.0, 6.0] if i == 0 else [5.0, 5.0]
         names.append(f"noise_mat{i}")
     return names
 

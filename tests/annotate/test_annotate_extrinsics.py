@@ -1,0 +1,105 @@
+"""Robot-depth refinement recovers a known perturbation; the wrist-chain initialisation; SE(3) helpers."""
+
+import numpy as np
+import pytest
+import torch
+
+from pointworld.annotate.extrinsics import (
+    RefineConfig,
+    init_from_wrist_chain,
+    pose_error,
+    refine_extrinsics,
+    robot_points_base,
+    robot_surface,
+    so3_exp,
+)
+from pointworld.geometry.se3 import axis_angle_to_matrix
+from pointworld.robots.embodiments import get_embodiment
+from pointworld.robots.masks import robot_ray_depth
+from pointworld.sim.cameras import look_at_xyaxes
+from pointworld.types import CameraIntrinsics
+
+
+def _camera(pos, target) -> np.ndarray:
+    """OpenCV T_base_cam looking from pos at target (z up)."""
+    xy = look_at_xyaxes(np.asarray(pos, float), np.asarray(target, float))
+    x, up = xy[:3], xy[3:]
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, -up, np.cross(x, -up)], 1)  # OpenCV axes: right, down, forward
+    T[:3, 3] = pos
+    return T
+
+
+def _perturb(T, mm, deg, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=3)
+    d = rng.normal(size=3)
+    P = np.eye(4)
+    P[:3, :3] = axis_angle_to_matrix(a / np.linalg.norm(a), np.deg2rad(deg))
+    P[:3, 3] = d / np.linalg.norm(d) * mm / 1000
+    return T @ P
+
+
+def test_so3_exp_matches_axis_angle():
+    w = torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1], [1e-9, 0.0, 0.0]], dtype=torch.float64)
+    R = so3_exp(w).numpy()
+    np.testing.assert_allclose(R[0], np.eye(3), atol=1e-12)
+    n = np.linalg.norm(w[1].numpy())
+    np.testing.assert_allclose(R[1], axis_angle_to_matrix(w[1].numpy() / n, n), atol=1e-12)
+    np.testing.assert_allclose(R[2] @ R[2].T, np.eye(3), atol=1e-12)
+
+
+def test_refinement_recovers_known_perturbation():
+    emb = get_embodiment("droid_panda_2f85")
+    intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
+    T_true = np.stack([_camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25]), _camera([0.45, -0.75, 0.55], [0.45, 0.0, 0.25])])
+    q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8], [0.4, 0.1, -0.2, -1.9, 0.1, 2.1, 0.3],
+                  [-0.4, 0.3, 0.2, -1.7, -0.2, 2.2, 1.2]])
+    qpos = emb.full_qpos(q, np.ones((3, 1)))
+    depth = np.stack([[robot_ray_depth(emb, qq, intr, T) for qq in qpos] for T in T_true]).astype(np.float32)
+    assert ((depth > 0).sum(axis=(2, 3)) > 400).all()
+    T_init = np.stack([_perturb(T, 25.0, 2.0, s) for s, T in enumerate(T_true)])
+    cfg = RefineConfig(iterations=150, lr=0.1, min_pixels=300, robot_points=12000)
+    pts = robot_points_base(emb, robot_surface(emb, cfg.robot_points), qpos)
+    res = refine_extrinsics(T_init, [intr, intr], depth, pts, cfg)
+    assert res.l1_after < 0.3 * res.l1_before
+    for v in range(2):
+        mm, deg = pose_error(res.T_base_cam[v], T_true[v])
+        assert mm < 5.0 and deg < 0.5, (v, mm, deg)
+
+
+def test_refinement_rejects_invisible_robot():
+    intr = CameraIntrinsics(50.0, 50.0, 19.5, 14.5, 40, 30)
+    depth = np.zeros((1, 2, 30, 40), np.float32)
+    pts = np.random.default_rng(0).normal(size=(2, 100, 3))
+    with pytest.raises(ValueError, match="valid robot pixels"):
+        refine_extrinsics(np.eye(4)[None], [intr], depth, pts, RefineConfig(iterations=1))
+    with pytest.raises(ValueError, match="T_init/intrinsics"):
+        refine_extrinsics(np.eye(4)[None].repeat(2, 0), [intr], depth, pts)
+
+
+def test_wrist_chain_initialisation_is_exact_on_consistent_poses():
+    rng = np.random.default_rng(0)
+
+    def rand_T():
+        a = rng.normal(size=3)
+        T = np.eye(4)
+        T[:3, :3] = axis_angle_to_matrix(a / np.linalg.norm(a), rng.uniform(0, 3))
+        T[:3, 3] = rng.normal(size=3)
+        return T
+
+    T_B_E0, T_G_W = rand_T(), rand_T()
+    T_B_C = np.stack([rand_T(), rand_T()])
+    T_B_G = np.stack([rand_T() for _ in range(4)])
+    T_E0_W = np.linalg.inv(T_B_E0)[None] @ T_B_G @ T_G_W  # what a perfect estimator would report
+    T_E0_C = np.linalg.inv(T_B_E0)[None] @ T_B_C
+    np.testing.assert_allclose(init_from_wrist_chain(T_E0_W, T_E0_C, T_B_G, T_G_W), T_B_C, atol=1e-9)
+
+
+def test_pose_error_hand_case():
+    T = np.eye(4)
+    U = np.eye(4)
+    U[:3, :3] = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), np.deg2rad(3.0))
+    U[:3, 3] = [0.003, 0.004, 0.0]
+    mm, deg = pose_error(U, T)
+    assert mm == pytest.approx(5.0) and deg == pytest.approx(3.0)
