@@ -24,8 +24,8 @@ from pathlib import Path
 import torch
 
 from pointworld.atomic import atomic_write_text
-from pointworld.model.inference import WorldModel, save_model
-from pointworld.train.models import load_trained_model, resolve_checkpoint
+from pointworld.model.checkpoints import load_trained_model
+from pointworld.model.inference import WorldModel, save_model, weights_file
 
 STAT_BUFFERS = ("scene_mean", "scene_std", "robot_mean", "robot_std", "displacement_scale")
 EVAL_KEYS = ("l2", "l2_moved", "l2_static", "l2_moved_per_step", "num_clips", "num_clips_moved",
@@ -59,7 +59,7 @@ def _ship_gbnd(run: str, out: Path) -> None:
     """Copy the GBND run's final weights file as it is, and check it reloads to the same tensors."""
     from pointworld.atomic import atomic_write_bytes
 
-    src = resolve_checkpoint(run)
+    src = weights_file(run)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "model.safetensors", src.read_bytes())
     model, _ = load_trained_model(run)
@@ -92,7 +92,7 @@ def main(argv: list[str]) -> int:
     record = {
         "model": name,
         "recipe": args.recipe,
-        "source": _relative(resolve_checkpoint(args.run), args.work),
+        "source": _relative(weights_file(args.run), args.work),
         "train_data": [_data_origin(d, args.work) for d in args.data],
         "step": meta.get("step"),
         "training_seconds": meta.get("elapsed_s"),

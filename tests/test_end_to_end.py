@@ -18,8 +18,8 @@ from pointworld.cli import main
 from pointworld.config import EvalConfig, LossConfig, PreprocessConfig, model_preset
 from pointworld.data.collate import collate_clips
 from pointworld.data.dataset import ShardDataset
-from pointworld.eval.metrics import movers
-from pointworld.eval.runner import evaluate_models, valid_point_steps
+from pointworld.eval.metrics import movers, valid_point_steps
+from pointworld.eval.runner import evaluate_models
 from pointworld.model.baselines import build_parameter_free_baseline
 from pointworld.model.pointworld import PointWorldModel
 from pointworld.train.loss import pointworld_loss

@@ -111,8 +111,7 @@ def simulate_scene(seed: int, clip_index: int, category: str):
 def score(predictions: dict[str, np.ndarray], clip) -> dict[str, dict[str, Any]]:
     """The evaluation metrics (same code as `pointworld eval`) of each (H, N, 3) prediction on one clip."""
     from pointworld.config import EvalConfig
-    from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
-    from pointworld.eval.runner import valid_point_steps
+    from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors, valid_point_steps
 
     cfg = EvalConfig()
     valid = valid_point_steps(clip, cfg)

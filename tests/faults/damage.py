@@ -76,8 +76,8 @@ def checkpoint_state(path: Path) -> tuple[str, dict]:
     training checkpoint: what must be equal between a resumed and an uninterrupted run."""
     from safetensors.torch import load_file
 
+    from pointworld.model.checkpoints import read_training_meta as read_meta
     from pointworld.model.tensor_digest import DIGEST_KEY, tensor_digest
-    from pointworld.train.checkpoint import read_meta
 
     payload = {k: v for k, v in read_meta(path).items() if k not in ("elapsed_s", DIGEST_KEY)}
     return tensor_digest(load_file(str(path))), payload

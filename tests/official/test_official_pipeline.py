@@ -11,10 +11,10 @@ from fixture_data import CHECKPOINT, SHARD, meta, reference
 
 from pointworld.cli import main as cli_main
 from pointworld.data.official_shards import read_official_shard
+from pointworld.model.checkpoints import load_trained_model
 from pointworld.model.official.convert import convert_checkpoint
 from pointworld.model.official.features import flow_derivatives, robot_features, scene_features
 from pointworld.model.official.pipeline import choose_cameras, grid_select, release_sample, robot_points
-from pointworld.train.models import load_trained_model
 
 
 @pytest.mark.parametrize("clip", ["clip0", "clip1", "unique_voxel"])

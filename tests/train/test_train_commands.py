@@ -113,9 +113,9 @@ def test_eval_cli_reads_the_inference_checkpoint_format(shard_dir, tmp_path, cap
     import torch
 
     from pointworld.config import model_preset
+    from pointworld.model.checkpoints import load_trained_model
     from pointworld.model.inference import save_model
     from pointworld.model.pointworld import PointWorldModel
-    from pointworld.train.models import load_trained_model
 
     torch.manual_seed(0)
     model = PointWorldModel(dataclasses.replace(model_preset("tiny"), horizon=3)).eval()
@@ -153,8 +153,8 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     """--max-scene-points / --voxel-size reach the training data, are saved with the run and read back by eval;
     --displacement-scale replaces the fitted scale."""
     from pointworld.config import run_preprocess_config
+    from pointworld.model.checkpoints import load_trained_model
     from pointworld.train.commands import open_shards
-    from pointworld.train.models import load_trained_model
 
     run = tmp_path / "run"
     code = main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "2",

@@ -12,8 +12,8 @@ from pointworld.data.collate import collate_clips
 from pointworld.data.features import robot_follow_displacements
 from pointworld.model.baselines import GripperFollow
 from pointworld.model.pointworld import PointWorldModel
+from pointworld.model.registry import model_spec
 from pointworld.train.checkpoint import save_checkpoint
-from pointworld.train.models import model_spec
 from pointworld.train.warm_start import warm_start
 from tests.conftest import random_flow_clip
 from tests.model.test_model_pointworld import fast_config

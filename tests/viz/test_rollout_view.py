@@ -121,8 +121,8 @@ def test_trained_gbnd_loads_without_training_code_and_joins_the_rollout(sim_shar
     from pointworld.data.collate import collate_clips
     from pointworld.errors import CorruptFileError
     from pointworld.model.baselines import GBND
+    from pointworld.model.registry import model_spec
     from pointworld.train.checkpoint import save_checkpoint
-    from pointworld.train.models import model_spec
     from pointworld.viz.rollout_scene import load_gbnd, model_input
 
     torch.manual_seed(0)

@@ -75,7 +75,8 @@ def _clips(args: argparse.Namespace, preprocess: PreprocessConfig):
 
 def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.device, preprocess: PreprocessConfig):
     from pointworld.eval.expert_filter import ExpertFilter, build_expert_filter, model_log_variance_fn
-    from pointworld.train.models import load_trained_model, resolve_checkpoint
+    from pointworld.model.checkpoints import load_trained_model
+    from pointworld.model.inference import weights_file
 
     if not args.filter_cache:
         if args.expert_checkpoint:
@@ -89,7 +90,7 @@ def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.devi
         with reading(meta_path, "filter cache JSON", hint=REBUILD_HINT):
             cached = json.loads(meta_path.read_text(encoding="utf-8"))
             expert = cached["expert"]
-        wanted = str(resolve_checkpoint(args.expert_checkpoint)) if args.expert_checkpoint else expert
+        wanted = str(weights_file(args.expert_checkpoint)) if args.expert_checkpoint else expert
         if cached.get("expert") == wanted and cached.get("voxel_size") == cfg.expert_voxel_size:
             return ExpertFilter(args.filter_cache)  # reuse the masks across models
     if not args.expert_checkpoint:
@@ -98,14 +99,14 @@ def _expert_filter(args: argparse.Namespace, cfg: EvalConfig, device: torch.devi
     return build_expert_filter(
         model_log_variance_fn(expert, device), _clips(args, preprocess), args.filter_cache,
         keep_quantile=cfg.expert_keep_quantile, voxel_size=cfg.expert_voxel_size,
-        expert=str(resolve_checkpoint(args.expert_checkpoint)), batch_size=cfg.batch_size,
+        expert=str(weights_file(args.expert_checkpoint)), batch_size=cfg.batch_size,
     )
 
 
 def run_eval(args: argparse.Namespace) -> int:
     from pointworld.eval.runner import evaluate_models, make_strategy
     from pointworld.model.baselines import build_parameter_free_baseline
-    from pointworld.train.models import load_trained_model
+    from pointworld.model.checkpoints import load_trained_model
 
     if args.batch_size < 1:
         raise ValueError(f"--batch-size: must be at least 1, got {args.batch_size}")

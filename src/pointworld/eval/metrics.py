@@ -14,11 +14,24 @@ losses aggregated into dataset-level summaries"); per-step curves average each s
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from pointworld.config import EvalConfig
+    from pointworld.types import FlowClip
+
 SPLITS: tuple[str, ...] = ("all", "moved", "static")
+
+
+def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
+    """(H, N) bool point-steps the metrics count: depth-valid points, visible at that step (simulation: all
+    depth-valid points, when cfg.sim_use_all_points)."""
+    depth = clip.scene.depth_valid[None, :]
+    if clip.domain == "sim" and cfg.sim_use_all_points:
+        return np.broadcast_to(depth, clip.visibility.shape).copy()
+    return clip.visibility & depth
 
 
 def point_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:

@@ -11,7 +11,6 @@ import functools
 from collections.abc import Callable, Iterable
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -19,7 +18,14 @@ from pointworld.config import EvalConfig
 from pointworld.data.collate import collate_clips
 from pointworld.eval.expert_filter import ExpertFilter
 from pointworld.eval.groups import GROUP_KEYS, clip_group, grouped_summaries
-from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors, ratio_with_ci
+from pointworld.eval.metrics import (
+    MetricAccumulator,
+    clip_metrics,
+    movers,
+    point_errors,
+    ratio_with_ci,
+    valid_point_steps,
+)
 from pointworld.train.rollout import model_horizon, sliding_window_rollout
 from pointworld.types import FlowClip, PackedBatch
 
@@ -54,14 +60,6 @@ def _sliding(model: nn.Module, batch: PackedBatch, window: int, model_steps: int
     if model_steps == batch.horizon and window == model_steps:
         return model(batch)
     return sliding_window_rollout(model, batch, window, model_steps)
-
-
-def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
-    """(H, N) bool: depth-valid points, visible at that step (simulation: all, when sim_use_all_points)."""
-    depth = clip.scene.depth_valid[None, :]
-    if clip.domain == "sim" and cfg.sim_use_all_points:
-        return np.broadcast_to(depth, clip.visibility.shape).copy()
-    return clip.visibility & depth
 
 
 def _batches(clips: Iterable[FlowClip], size: int, max_clips: int | None) -> Iterable[list[FlowClip]]:

@@ -24,14 +24,11 @@ from pointworld.atomic import atomic_write_bytes, atomic_write_text
 from pointworld.config import ModelConfig
 from pointworld.config import config_from_dict as dataclass_from_dict
 from pointworld.data.collate import collate_clips
-from pointworld.errors import CorruptFileError, reading
 from pointworld.model.pointworld import PointWorldModel
 from pointworld.model.precision import autocast, resolve_precision
 from pointworld.model.tensor_digest import (
     DIGEST_KEY,
-    digest_problem,
     metadata_text,
-    payload_text,
     save_deterministic,
     tensor_digest,
 )
@@ -85,55 +82,17 @@ def weights_file(path: str | os.PathLike) -> Path:
 
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> PointWorldModel:
-    """Read a checkpoint into an eval-mode PointWorldModel.
+    """Read a checkpoint into an eval-mode PointWorldModel, through pointworld.model.checkpoints (the one loader).
 
     Accepts a folder written by save_model (or its model.safetensors), and the training checkpoints
     of pointworld.train (metadata key 'pointworld' with the model spec, tensors under 'model/').
     A file that does not decode, fails its tensor digest or does not fit its config raises
-    CorruptFileError naming it.
+    CorruptFileError naming it; a checkpoint of another model, ValueError.
     """
-    from safetensors import safe_open
-    from safetensors.torch import load_file
+    from pointworld.model.checkpoints import load_trained_model
 
-    weights = weights_file(path)
-    with reading(weights, "safetensors checkpoint"):
-        with safe_open(str(weights), framework="pt") as f:
-            meta = f.metadata() or {}
-    prefix, digest, digested_text = "", meta.get(DIGEST_KEY), metadata_text(meta)
-    config_path = weights.parent / CONFIG_FILE
-    if "model_config" in meta:
-        with reading(weights, "model checkpoint's model_config metadata"):
-            cfg_data = json.loads(meta["model_config"])
-    elif "pointworld" in meta:  # a training checkpoint
-        with reading(weights, "training checkpoint's metadata"):
-            payload = json.loads(meta["pointworld"])
-            spec = payload.get("model") or {}
-            digest, digested_text = payload.get(DIGEST_KEY), payload_text(payload)
-        if spec.get("name") != "pointworld":
-            raise ValueError(f"checkpoint: {weights} holds a {spec.get('name')!r} model, not a PointWorld model")
-        cfg_data, prefix = spec["config"], "model/"
-    elif config_path.is_file():
-        with reading(config_path, "model config JSON"):
-            cfg_data = json.loads(config_path.read_text(encoding="utf-8"))
-    else:
-        raise CorruptFileError(weights, f"no model config in its metadata and no {CONFIG_FILE} beside it")
-    with reading(weights, "model checkpoint's config"):
-        model = PointWorldModel(config_from_dict(cfg_data))
-    with reading(weights, "safetensors checkpoint"):
-        tensors = load_file(str(weights), device="cpu")
-    problem = digest_problem(tensors, digest, digested_text)  # a training checkpoint's covers all its tensors
-    if problem:
-        raise CorruptFileError(weights, problem)
-    state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-    try:
-        missing, unexpected = model.load_state_dict(state, strict=False)
-    except RuntimeError as exc:  # shape mismatches: weights of another model
-        raise CorruptFileError(weights, f"weights do not fit the config ({str(exc).splitlines()[-1].strip()})") from exc
-    if missing or unexpected:
-        raise CorruptFileError(
-            weights, f"weights do not match the config (missing {missing[:5]}, unexpected {unexpected[:5]})"
-        )
-    return model.to(device).eval()
+    model, _ = load_trained_model(path, device, expect="pointworld")
+    return model
 
 
 def pick_device(device: str | torch.device | None = None) -> torch.device:

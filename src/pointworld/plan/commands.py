@@ -73,8 +73,8 @@ def _mppi(args: argparse.Namespace, default: str):
 
 
 def load_planning_model(checkpoint: Path | None, precision: str = "fp32"):
-    """(WorldModel, checkpoint folder) through the package's one checkpoint loader (WorldModel.from_checkpoint);
-    default: the checkpoint shipped in pointworld/checkpoints/tiny."""
+    """(WorldModel, or the release model of a converted checkpoint; checkpoint folder) through the package's one
+    checkpoint loader (pointworld.model.checkpoints); default: the checkpoint shipped in pointworld/checkpoints/tiny."""
     from pointworld.demo import shipped_checkpoint
     from pointworld.model.inference import WEIGHTS_FILE, WorldModel
 
@@ -86,9 +86,9 @@ def load_planning_model(checkpoint: Path | None, precision: str = "fp32"):
     if is_converted_checkpoint(folder):  # a converted release checkpoint: plan.official_dynamics (issue 12)
         import torch
 
-        from pointworld.model.official.convert import load_converted
+        from pointworld.model.checkpoints import load_trained_model
 
-        official = load_converted(folder)
+        official, _ = load_trained_model(folder, "cpu", expect="official")
         official.vit_dtype = None if precision == "fp32" else torch.bfloat16
         return official, folder
     kwargs = {} if precision == "fp32" else {"precision": precision}  # older WorldModels have no precision

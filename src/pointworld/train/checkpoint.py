@@ -10,6 +10,7 @@ Layout of `step_XXXXXXXX.safetensors`:
 
 A file that does not decode, or whose tensors do not match their digest, raises
 pointworld.errors.CorruptFileError naming it; the trainer then resumes from the newest good checkpoint.
+The reading side shared with inference (format check, digest) is pointworld.model.checkpoints.
 
 Nothing is pickled, and loading never executes code. Atomic writes (temporary file, fsync, rename)
 mean a `kill -9` leaves either the previous set of checkpoints or the new one, never a torn file.
@@ -23,15 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import safe_open
-from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
 from pointworld.atomic import atomic_write_bytes
-from pointworld.errors import CorruptFileError, reading
-from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, payload_text, tensor_digest
+from pointworld.errors import reading
+from pointworld.model.checkpoints import TRAIN_FORMAT as FORMAT
+from pointworld.model.checkpoints import read_training_tensors
+from pointworld.model.tensor_digest import DIGEST_KEY, payload_text, tensor_digest
 
-FORMAT = "pointworld-train-v1"
 _NAME = re.compile(r"^step_(\d{8})\.safetensors$")
 
 
@@ -98,34 +98,13 @@ def save_checkpoint(
     atomic_write_bytes(path, data)
 
 
-def read_meta(path: str | Path) -> dict[str, Any]:
-    """The JSON metadata of a checkpoint, without loading its tensors. CorruptFileError if it does not decode."""
-    with reading(path, "safetensors checkpoint"):
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-        if "pointworld" not in meta:
-            raise CorruptFileError(path, "not a pointworld training checkpoint (no 'pointworld' metadata)")
-        payload = json.loads(meta["pointworld"])
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise CorruptFileError(path, f"unknown checkpoint format {got!r}, expected {FORMAT!r}")
-    return payload
-
-
 def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None, dict[str, Any]]:
     """(model state dict, optimiser state dict or None, meta) from a checkpoint written by save_checkpoint.
 
     The torch RNG tensors come back in meta["torch_rng"] ({'cpu': tensor, 'cuda': [tensors]}).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: no such file {path}")
-    meta = read_meta(path)
+    tensors, meta = read_training_tensors(path)  # digest checked
     with reading(path, "training checkpoint"):
-        tensors = load_bytes(path.read_bytes())
-        problem = digest_problem(tensors, meta.get(DIGEST_KEY), payload_text(meta))
-        if problem:
-            raise CorruptFileError(path, problem)
         model_state = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
         optim = _unflatten_optimizer(tensors, meta["optimizer"]) if "optimizer" in meta else None
         cuda_keys = sorted((k for k in tensors if k.startswith("rng/cuda/")),

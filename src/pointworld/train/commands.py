@@ -14,8 +14,8 @@ import dataclasses
 from pathlib import Path
 
 from pointworld.config import GBNDConfig, PreprocessConfig, TrainConfig, run_preprocess_config
+from pointworld.model.registry import MODEL_NAMES
 from pointworld.reporting import emit
-from pointworld.train.models import MODEL_NAMES
 from pointworld.train.rollout import ROLLOUTS
 
 
@@ -184,7 +184,7 @@ def run_train(args: argparse.Namespace) -> int:
     if args.robot_follow_features or args.robot_follow_gate:
         if cfg.model != "pointworld":
             raise ValueError("--robot-follow-features/--robot-follow-gate: only the pointworld model takes them")
-        from pointworld.train.models import default_model_config
+        from pointworld.model.registry import default_model_config
 
         base = default_model_config("pointworld", cfg.preset, horizon if cfg.rollout == "chunked" else 1)
         model_cfg = dataclasses.replace(base, robot_follow_features=args.robot_follow_features,

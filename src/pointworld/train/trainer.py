@@ -40,6 +40,7 @@ from pointworld.atomic import atomic_write_text
 from pointworld.config import EvalConfig, TrainConfig
 from pointworld.data.collate import collate_clips
 from pointworld.errors import CorruptFileError
+from pointworld.model.registry import build_model, default_model_config, model_spec
 from pointworld.train.checkpoint import (
     checkpoint_path,
     list_checkpoints,
@@ -51,7 +52,6 @@ from pointworld.train.checkpoint import (
 from pointworld.train.data import ClipStream, MixedClipSource
 from pointworld.train.distributed import DistInfo, barrier, init_distributed, mean_over_processes
 from pointworld.train.loss import pointworld_loss
-from pointworld.train.models import build_model, default_model_config, model_spec
 from pointworld.train.rollout import rollout_forward, teacher_forced_windows
 from pointworld.train.schedule import learning_rate
 from pointworld.types import FlowClip

@@ -29,7 +29,7 @@ def warm_start(model: nn.Module, path: str | Path) -> dict[str, list[str]]:
     have more input channels in `model`, and ADDED modules, which only `model` may have (kept as
     initialised). Returns {'copied': [...], 'widened': [...], 'added': [...]} key lists.
     """
-    from pointworld.train.models import load_trained_model
+    from pointworld.model.checkpoints import load_trained_model
 
     source, _ = load_trained_model(path, "cpu")
     old = source.state_dict()

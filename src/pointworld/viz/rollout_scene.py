@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from pointworld.config import EvalConfig, LossConfig, PreprocessConfig, run_preprocess_config
-from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
+from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors, valid_point_steps
 from pointworld.types import FlowClip, RawClip
 
 PARAMETER_FREE = ("zero_motion", "gripper_follow")
@@ -64,17 +64,12 @@ def checkpoint_preprocess(path: str | Path) -> PreprocessConfig:
     Looks in the weights' safetensors metadata (training checkpoints) and in a training.json beside them
     (the shipped inference format).
     """
-    from safetensors import safe_open
-
+    from pointworld.errors import reading
+    from pointworld.model.checkpoints import safetensors_metadata
     from pointworld.model.inference import weights_file
 
     weights = weights_file(path)
-    try:
-        with safe_open(str(weights), framework="pt") as f:
-            meta = f.metadata() or {}
-    except Exception as exc:  # safetensors raises its own error types on damaged files
-        raise ValueError(f"--checkpoint: {weights} is not a readable safetensors file ({exc})") from None
-    from pointworld.errors import reading
+    meta = safetensors_metadata(weights)  # damaged: CorruptFileError naming the file
 
     train_config, record = None, weights.parent / "training.json"
     if "pointworld" in meta:
@@ -87,45 +82,12 @@ def checkpoint_preprocess(path: str | Path) -> PreprocessConfig:
 
 
 def load_gbnd(path: str | Path):
-    """A trained GBND baseline (eval mode) from its training checkpoint: a file or a run folder.
+    """A trained GBND baseline (eval mode) from its training checkpoint (a file or a run folder), through the
+    package's one checkpoint loader; a damaged file raises CorruptFileError naming it, another model's
+    checkpoint a ValueError."""
+    from pointworld.model.checkpoints import load_trained_model
 
-    Reads the format of pointworld.train.checkpoint (metadata 'pointworld' holding the model spec and a
-    tensor digest, weights under 'model/') without importing training code, which the viewer must not;
-    a damaged file raises CorruptFileError naming it, another model's checkpoint a ValueError.
-    """
-    from safetensors import safe_open
-    from safetensors.torch import load as load_bytes
-
-    from pointworld.config import GBNDConfig, config_from_dict
-    from pointworld.errors import CorruptFileError, reading
-    from pointworld.model.baselines import GBND
-    from pointworld.model.inference import weights_file
-    from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, payload_text
-
-    file = weights_file(path)
-    with reading(file, "GBND training checkpoint"):
-        with safe_open(str(file), framework="pt") as f:
-            meta = json.loads((f.metadata() or {}).get("pointworld", "{}"))
-        tensors = load_bytes(file.read_bytes())
-    problem = digest_problem(tensors, meta.get(DIGEST_KEY), payload_text(meta))  # as train.checkpoint checks
-    if problem:
-        raise CorruptFileError(file, problem)
-    spec = meta.get("model") or {}
-    if spec.get("name") != "gbnd":
-        raise ValueError(f"--gbnd-checkpoint: {file} holds a {spec.get('name')!r} model, not a GBND baseline")
-    model = GBND(config_from_dict(GBNDConfig, spec["config"]))
-    model.load_state_dict({k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")})
-    return model.eval()
-
-
-def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
-    """(H, N) bool point-steps the A.8 metrics count: all depth-valid points in simulation, visible ones on
-    real clips. The same rule as pointworld.eval.runner.valid_point_steps, which the viewer cannot import
-    (the runner imports training code)."""
-    depth = clip.scene.depth_valid[None, :]
-    if clip.domain == "sim" and cfg.sim_use_all_points:
-        return np.broadcast_to(depth, clip.visibility.shape).copy()
-    return clip.visibility & depth
+    return load_trained_model(path, "cpu", expect="gbnd")[0]
 
 
 def clip_summary(error: np.ndarray, valid: np.ndarray, moved: np.ndarray) -> dict[str, Any]:
