@@ -3,9 +3,9 @@
 Action units. The planner's action is a 6-DoF offset of the gripper TCP from its pose at planning time
 (translation in the world frame, rotation as a rotation vector about the TCP in the world frame), plus an
 optional gripper-openness offset. One normalised action unit is `translation_unit` metres of translation
-(0.10 m), `rotation_unit` radians of rotation (0.30 rad) and `openness_unit` of openness (1.0) at a spline
-control point; σ_max = 0.5 therefore means 5 cm / 0.15 rad of noise per control point at the first
-iteration and σ_min = 0.05 means 5 mm / 0.015 rad at the last.
+(0.15 m), `rotation_unit` radians of rotation (0.30 rad) and `openness_unit` of openness (1.0) at a spline
+control point; σ_max = 0.5 therefore means 7.5 cm / 0.15 rad of noise per control point at the first
+iteration and σ_min = 0.05 means 7.5 mm / 0.015 rad at the last.
 
 Cost normalisation before β. The total costs J_k of one iteration's samples are min-shifted and divided by
 their range, Ĵ_k = (J_k − min J) / (max J − min J + 1e-12) ∈ [0, 1], and the weights are
@@ -74,8 +74,9 @@ class MPPIConfig:
     batch_size: int = 16
     """Candidates per dynamics call (K); 16 is the fastest per candidate for the tiny model on a CPU
     (benchmarks/plan.py: 6.5 candidates/s at K = 16, 4.8 at K = 64, 2.6 at K = 256)."""
-    translation_unit: float = 0.10
-    """Metres of TCP translation per normalised action unit."""
+    translation_unit: float = 0.15
+    """Metres of TCP translation per normalised action unit (0.10 left push_book 2.9 cm short with the
+    oracle; 0.15 reaches it)."""
     rotation_unit: float = 0.30
     """Radians of TCP rotation per normalised action unit."""
     openness_unit: float = 1.0
