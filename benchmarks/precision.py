@@ -30,9 +30,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     from pointworld.data.collate import collate_clips
+    from pointworld.data.opening import open_shards
     from pointworld.model.inference import WorldModel
     from pointworld.model.precision import bf16_support
-    from pointworld.train.commands import open_shards
 
     ok, why = bf16_support("cpu")
     if not ok:

@@ -65,8 +65,8 @@ def test_damaged_feature_cache_entry_is_recomputed(tmp_path, rng, hurt):
 @pytest.fixture
 def filter_setup(tmp_path):
     """A shard folder and an expert-filter cache built for it (an 'expert' of random confidences)."""
+    from pointworld.data.opening import open_shards
     from pointworld.eval.expert_filter import build_expert_filter
-    from pointworld.train.commands import open_shards
 
     rng = np.random.default_rng(2)
     with ShardWriter(tmp_path / "data", max_clips_per_shard=2) as writer:

@@ -213,8 +213,8 @@ def test_our_dataset_reads_an_official_folder_directly(tmp_path):
 
 
 def test_viewer_opens_an_official_folder(tmp_path):
-    from pointworld.viz.commands import _open_index
+    from pointworld.data.opening import open_index
 
     write_official_shard(tmp_path / "x.tar", read_official_shard(SHARD))
-    index = _open_index(tmp_path)
+    index = open_index(tmp_path)
     assert len(index) == 2 and index.read(0).cameras[0].view.rgb.shape == (180, 320, 3)

@@ -153,8 +153,8 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     """--max-scene-points / --voxel-size reach the training data, are saved with the run and read back by eval;
     --displacement-scale replaces the fitted scale."""
     from pointworld.config import run_preprocess_config
+    from pointworld.data.opening import open_shards
     from pointworld.model.checkpoints import load_trained_model
-    from pointworld.train.commands import open_shards
 
     run = tmp_path / "run"
     code = main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "2",

@@ -186,7 +186,7 @@ def test_autoregressive_training_modes_run_a_one_step_model(tmp_path):
 
 
 def test_camera_count_transform_picks_views():
-    from pointworld.train.data import CameraCountTransform
+    from pointworld.data.opening import CameraCountTransform
 
     names = ["a", "b", "c", "d"]
     assert CameraCountTransform(None, 2).camera_names(names, None) == ["a", "b"]

@@ -67,7 +67,7 @@ def _baseline_names(text: str) -> list[str]:
 
 
 def _clips(args: argparse.Namespace, preprocess: PreprocessConfig):
-    from pointworld.train.commands import open_shards
+    from pointworld.data.opening import open_shards
 
     return iter(open_shards(args.data, train=False, seed=0, num_cameras=args.num_cameras, augment=False,
                             preprocess=preprocess))

@@ -13,7 +13,8 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from pointworld.config import GBNDConfig, PreprocessConfig, TrainConfig, run_preprocess_config
+from pointworld.config import GBNDConfig, TrainConfig, run_preprocess_config
+from pointworld.data.opening import open_shards
 from pointworld.model.registry import MODEL_NAMES
 from pointworld.reporting import emit
 from pointworld.train.rollout import ROLLOUTS
@@ -132,23 +133,6 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
         max_scene_points=args.max_scene_points, init_from=args.init_from,
     )
-
-
-def open_shards(folder: str, *, train: bool, seed: int, num_cameras: int | str | None, augment: bool = True,
-                preprocess: PreprocessConfig | None = None):
-    """A ShardDataset over `folder`: shuffled + augmented for training, fixed order and no augmentation else.
-
-    preprocess: the run's preprocessing (run_preprocess_config); default Table 1.
-    """
-    from pointworld.data.dataset import ShardDataset
-    from pointworld.train.data import CameraCountTransform
-
-    if not Path(folder).is_dir():
-        raise FileNotFoundError(f"--data: no such folder {folder}")
-    cfg = preprocess if preprocess is not None else PreprocessConfig()
-    transform = "flow" if num_cameras is None else CameraCountTransform(cfg, num_cameras)
-    return ShardDataset(folder, cfg, transform=transform, augment=train and augment, shuffle=train, seed=seed,
-                        drop_last=train)
 
 
 def run_train(args: argparse.Namespace) -> int:

@@ -147,34 +147,3 @@ class MixedClipSource:
         self.rng.bit_generator.state = state["rng"]
         for stream, s in zip(self.streams, state["streams"]):
             stream.load_state_dict(s)
-
-
-class CameraCountTransform:
-    """ShardDataset transform that fuses a chosen number of cameras (A.3 partial-observability ablation).
-
-    count: an int k, or 'random' (a uniform draw of k in [1, min(max_random, V)] per sample). With a
-    generator (training) the k views are a random subset; without one (evaluation) the first k stored
-    views, so every model is evaluated on the same views. Pickle-able, for DataLoader workers.
-    """
-
-    def __init__(self, cfg: Any, count: int | str, max_random: int = 3) -> None:
-        if count != "random" and (not isinstance(count, int) or count < 1):
-            raise ValueError(f"num_cameras: expected a positive integer or 'random', got {count!r}")
-        self.cfg, self.count, self.max_random = cfg, count, max_random
-
-    def camera_names(self, names: Sequence[str], rng: np.random.Generator | None) -> list[str]:
-        V = len(names)
-        if self.count == "random":
-            k = int(rng.integers(1, min(self.max_random, V) + 1)) if rng is not None else min(self.max_random, V)
-        else:
-            k = min(int(self.count), V)
-        if rng is None:
-            return list(names[:k])
-        chosen = np.sort(rng.choice(V, size=k, replace=False))
-        return [names[int(i)] for i in chosen]
-
-    def __call__(self, raw: Any, rng: np.random.Generator | None) -> FlowClip:
-        from pointworld.data.pipeline import build_flow_clip
-
-        names = self.camera_names([c.name for c in raw.cameras], rng)
-        return build_flow_clip(raw, self.cfg, rng, names)

@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pointworld.data.opening import open_index
 from pointworld.viz.server import DEFAULT_HOST, DEFAULT_PORT
 
 
@@ -102,18 +103,6 @@ def _clip_number(index, clip: str | None) -> int:
     raise ValueError(f"--clip: {clip!r} is neither a clip id of {index.root} nor an index below {len(index)}")
 
 
-def _open_index(folder: Path):
-    from pointworld.data.dataset import ShardIndex
-
-    if not folder.is_dir():
-        raise FileNotFoundError(f"data: no such folder {folder}")
-    from pointworld.data.official_shards import OfficialShardIndex, is_official_layout
-
-    if is_official_layout(folder):  # the released PointWorld WDS layout, read as RawClips (issue 12)
-        return OfficialShardIndex(folder)
-    return ShardIndex(folder)
-
-
 def finish(server, args: argparse.Namespace, steps, set_step) -> int:
     """Export / screenshot and stop, or serve until Ctrl-C. `steps` are those an export records."""
     from pointworld.viz.browser import screenshot
@@ -144,7 +133,7 @@ def run_view_data(args: argparse.Namespace) -> int:
     from pointworld.viz.server import start_server
 
     check_outputs(args)
-    index = _open_index(args.data)
+    index = open_index(args.data)
     first = _clip_number(index, args.clip)
     if args.max_points < 1:
         raise ValueError(f"--max-points: must be at least 1, got {args.max_points}")
@@ -196,7 +185,7 @@ def _rollout_inputs(args: argparse.Namespace):
         clip_index = DEMO_CLIP_INDEX if args.clip_index is None else args.clip_index
         raw = simulate_scene(seed, clip_index, args.category or DEMO_CATEGORY).clip
         return [raw.clip_id], (lambda i: raw), world_model, preprocess
-    index = _open_index(args.data)
+    index = open_index(args.data)
     return list(index.clip_ids), index.read, world_model, preprocess
 
 
@@ -255,7 +244,7 @@ def _captured_scene(args: argparse.Namespace):
     from pointworld.geometry.voxel import voxel_sample_indices
     from pointworld.types import SceneState
 
-    index = _open_index(args.data)
+    index = open_index(args.data)
     raw = index.read(_clip_number(index, args.clip))
     fused = fuse_cameras(list(raw.cameras))
     keep = voxel_sample_indices(fused.flows[0].astype(np.float64), 0.01)
