@@ -82,3 +82,23 @@ def test_inference_format_loads_and_refuses_another_kind(tmp_path):
         load_trained_model(folder, expect="gbnd")
     with pytest.raises(CorruptFileError, match="not a pointworld training checkpoint"):
         read_training_meta(folder / "model.safetensors")
+
+
+def test_the_recorded_training_config_reaches_every_reader(tmp_path):
+    """eval (the loader's meta) and the viewer (checkpoint_train_config) read the same training record."""
+    import json
+
+    from pointworld.config import run_preprocess_config
+    from pointworld.model.checkpoints import checkpoint_train_config
+
+    folder = save_model(small_pointworld(), tmp_path / "ckpt")
+    assert checkpoint_train_config(folder) is None and "train_config" not in load_trained_model(folder)[1]
+    (folder / "training.json").write_text(json.dumps({"train_config": {"voxel_size": 0.03}}), encoding="utf-8")
+    _, meta = load_trained_model(folder)
+    assert meta["train_config"] == checkpoint_train_config(folder) == {"voxel_size": 0.03}
+    assert run_preprocess_config(meta["train_config"]).voxel_size == 0.03
+    pw = small_pointworld()
+    path = tmp_path / "step_00000001.safetensors"
+    save_checkpoint(path, pw.state_dict(), None, {"step": 1, "model": model_spec("pointworld", pw.cfg),
+                                                  "train_config": {"max_scene_points": 500}})  # fmt: skip
+    assert checkpoint_train_config(path) == load_trained_model(path)[1]["train_config"] == {"max_scene_points": 500}

@@ -33,6 +33,9 @@ from pointworld.model.tensor_digest import DIGEST_KEY, digest_problem, metadata_
 TRAIN_FORMAT = "pointworld-train-v1"
 """The 'format' of a training checkpoint's JSON payload."""
 
+TRAINING_RECORD = "training.json"
+"""Beside the weights of the inference format (the shipped checkpoint): the run it came from, 'train_config'."""
+
 KIND_LABELS = {"pointworld": "a PointWorld model", "gbnd": "a GBND baseline", "official": "a release model"}
 
 
@@ -99,7 +102,29 @@ def load_trained_model(path: str | os.PathLike, device: str | torch.device = "cp
         return _load_training_checkpoint(file, device)
     _check_kind(file, "pointworld", expect)
     model = _load_inference_format(file, header)
-    return model.to(device).eval(), {"model": model_spec("pointworld", model.cfg), "step": None}
+    meta = {"model": model_spec("pointworld", model.cfg), "step": None}
+    train_config = _recorded_train_config(file)
+    if train_config is not None:  # eval then preprocesses as the run did, as the viewer does
+        meta["train_config"] = train_config
+    return model.to(device).eval(), meta
+
+
+def checkpoint_train_config(path: str | os.PathLike) -> dict[str, Any] | None:
+    """The training config (a TrainConfig as a dict) a checkpoint records, without loading its tensors: a
+    training checkpoint's payload, else the training.json beside the inference format; None when neither
+    has one (pointworld.config.run_preprocess_config then gives Table 1)."""
+    file = weights_file(path)
+    if "pointworld" in safetensors_metadata(file):
+        return read_training_meta(file).get("train_config")
+    return _recorded_train_config(file)
+
+
+def _recorded_train_config(weights: Path) -> dict[str, Any] | None:
+    record = weights.parent / TRAINING_RECORD
+    if not record.is_file():
+        return None
+    with reading(record, "training record"):  # damaged: CorruptFileError naming it (issue 15)
+        return json.loads(record.read_text(encoding="utf-8")).get("train_config")
 
 
 def _check_kind(file: Path, name: str | None, expect: str | None) -> None:

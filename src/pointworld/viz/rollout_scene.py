@@ -8,7 +8,6 @@ one, and the A.8 metrics of the clip (the same functions `pointworld eval` uses)
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,26 +58,11 @@ class Rollout:
 
 
 def checkpoint_preprocess(path: str | Path) -> PreprocessConfig:
-    """The preprocessing a checkpoint was trained with (its recorded train_config), else Table 1.
+    """The preprocessing a checkpoint was trained with (its recorded train_config), else Table 1: the
+    same reading `pointworld eval` does (pointworld.model.checkpoints.checkpoint_train_config)."""
+    from pointworld.model.checkpoints import checkpoint_train_config
 
-    Looks in the weights' safetensors metadata (training checkpoints) and in a training.json beside them
-    (the shipped inference format).
-    """
-    from pointworld.errors import reading
-    from pointworld.model.checkpoints import safetensors_metadata
-    from pointworld.model.inference import weights_file
-
-    weights = weights_file(path)
-    meta = safetensors_metadata(weights)  # damaged: CorruptFileError naming the file
-
-    train_config, record = None, weights.parent / "training.json"
-    if "pointworld" in meta:
-        with reading(weights, "training checkpoint's metadata"):
-            train_config = json.loads(meta["pointworld"]).get("train_config")
-    elif record.is_file():
-        with reading(record, "training record"):  # damaged: CorruptFileError naming it (issue 15)
-            train_config = json.loads(record.read_text(encoding="utf-8")).get("train_config")
-    return run_preprocess_config(train_config)
+    return run_preprocess_config(checkpoint_train_config(path))
 
 
 def load_gbnd(path: str | Path):
