@@ -1,0 +1,23 @@
+"""`pointworld annotate` and `pointworld sim episode` argument checks (no heavy work)."""
+
+from pointworld.cli import main
+
+
+def test_annotate_cli_errors(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["annotate", "--episode", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
+    assert "neither episode.json" in capsys.readouterr().err
+    assert main(["annotate", "merge"]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert main(["annotate", "merge", "--out", str(tmp_path)]) == 2
+    assert "no episodes/ folder" in capsys.readouterr().err
+    assert main(["annotate", "--episode", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert main(["annotate", "--episode", str(tmp_path / "empty"), "--out", str(tmp_path / "o"), "--rank", "2",
+                 "--world-size", "2"]) == 2
+    assert "rank" in capsys.readouterr().err
+
+
+def test_sim_episode_cli_errors(tmp_path, capsys):
+    assert main(["sim", "episode", "--out", str(tmp_path / "e"), "--duration", "0"]) == 2
+    assert "--duration: must be positive" in capsys.readouterr().err
