@@ -143,9 +143,10 @@ def baseline_predictions(clip, radius: float) -> dict[str, np.ndarray]:
 
 def sigma_summary(log_variance: np.ndarray, clip) -> dict[str, float]:
     """Median predicted σ (mm) over moving and static points at one step; log_variance (N,) in loss units."""
-    from pointworld.config import EvalConfig, LossConfig
+    from pointworld.config import EvalConfig
+    from pointworld.eval.metrics import sigma_metres
 
-    sigma = 1000 * LossConfig().residual_scale * np.exp(0.5 * log_variance.astype(np.float64))
+    sigma = 1000 * sigma_metres(log_variance)
     displacement = np.linalg.norm(clip.future_positions - clip.scene.points[None], axis=-1)  # (H, N)
     moving = displacement.max(0) > EvalConfig().move_threshold
     return {
@@ -262,7 +263,7 @@ def plot(path: Path, raw, clip, positions: np.ndarray, log_variance: np.ndarray,
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
-    from pointworld.config import LossConfig
+    from pointworld.eval.metrics import sigma_metres
 
     x0, gt = clip.scene.points, clip.future_positions
     H = gt.shape[0]
@@ -292,8 +293,7 @@ def plot(path: Path, raw, clip, positions: np.ndarray, log_variance: np.ndarray,
                     clip.robot.positions[step], **shown)  # fmt: skip
     fig.colorbar(sc, ax=fig.axes[1:4], orientation="horizontal", fraction=0.05, pad=0.03, aspect=60,
                  label="displacement from t = 0 (cm)")  # fmt: skip
-    # s is the log-variance of residuals in units of the loss's residual scale: σ = scale · e^{s/2}.
-    sigma_mm = 1000 * LossConfig().residual_scale * np.exp(0.5 * log_variance[-1])
+    sigma_mm = 1000 * sigma_metres(log_variance[-1])
     sc = _panel(fig.add_subplot(1, 5, 5, projection="3d"), positions[-1][idx], sigma_mm[idx],
                 f"predicted uncertainty σ at t = {H / 10:.1f} s\n(sim-only training: σ unsupervised, A.7)",
                 box, cmap="magma", norm=LogNorm())  # fmt: skip

@@ -25,6 +25,14 @@ if TYPE_CHECKING:
 SPLITS: tuple[str, ...] = ("all", "moved", "static")
 
 
+def sigma_metres(log_variance: np.ndarray) -> np.ndarray:
+    """Predicted σ in metres, same shape as `log_variance` (the model's log-variance of residuals in units of
+    the loss's residual scale: σ = scale · e^{s/2})."""
+    from pointworld.config import LossConfig
+
+    return LossConfig().residual_scale * np.exp(0.5 * np.asarray(log_variance, dtype=np.float64))
+
+
 def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
     """(H, N) bool point-steps the metrics count: depth-valid points, visible at that step (simulation: all
     depth-valid points, when cfg.sim_use_all_points)."""

@@ -14,8 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from pointworld.config import EvalConfig, LossConfig, PreprocessConfig, run_preprocess_config
-from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors, valid_point_steps
+from pointworld.config import EvalConfig, PreprocessConfig, run_preprocess_config
+from pointworld.eval.metrics import (
+    MetricAccumulator,
+    clip_metrics,
+    movers,
+    point_errors,
+    sigma_metres,
+    valid_point_steps,
+)
 from pointworld.types import FlowClip, RawClip
 
 PARAMETER_FREE = ("zero_motion", "gripper_follow")
@@ -81,11 +88,6 @@ def clip_summary(error: np.ndarray, valid: np.ndarray, moved: np.ndarray) -> dic
     summary = acc.summary()
     keys = ("l2", "l2_moved", "l2_static", "l2_per_step", "l2_moved_per_step", "l2_static_per_step")
     return {k: summary[k] for k in keys}
-
-
-def sigma_metres(log_variance: np.ndarray) -> np.ndarray:
-    """(H, N) predicted σ in metres from the model's log-variance (in units of the loss's residual scale)."""
-    return LossConfig().residual_scale * np.exp(0.5 * log_variance.astype(np.float64))
 
 
 def model_input(raw: RawClip, preprocess: PreprocessConfig, world_model=None) -> FlowClip:
