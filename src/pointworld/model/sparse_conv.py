@@ -163,11 +163,16 @@ class _SubMConvFunction(torch.autograd.Function):
         rows = x if nbr.one_point_per_voxel else _voxel_mean(x, nbr)  # (R, C_in) rows the pairs index
         out = torch.mm(x, w[CENTRE]).to(acc_dtype)  # (N, C_out)
         if nbr.src.numel():
-            y = _per_offset_mm(rows.index_select(0, nbr.src), w, nbr.bounds)  # (P, C_out)
-            if nbr.one_point_per_voxel:
-                out.index_add_(0, nbr.dst, y.to(acc_dtype))
-            else:
-                acc = out.new_zeros(nbr.num_voxels, out.shape[1]).index_add_(0, nbr.dst, y.to(acc_dtype))
+            acc = out if nbr.one_point_per_voxel else out.new_zeros(nbr.num_voxels, out.shape[1])
+            b = nbr.bounds
+            # offset by offset: each offset's gathered rows and products stay cache-sized (one gather of all
+            # pairs at once moved ~1.2x more DRAM traffic on large clouds)
+            for k in range(27):
+                s, e = b[k], b[k + 1]
+                if e > s:
+                    y = torch.mm(rows.index_select(0, nbr.src[s:e]), w[k])  # (P_k, C_out)
+                    acc.index_add_(0, nbr.dst[s:e], y.to(acc_dtype))
+            if not nbr.one_point_per_voxel:
                 out += acc.index_select(0, nbr.point_voxel)
         if bias is not None:
             out += bias.to(acc_dtype)
@@ -193,19 +198,17 @@ class _SubMConvFunction(torch.autograd.Function):
             grad_w[torch.arange(27, device=w.device) != CENTRE] = 0
         else:
             g_rows = g if nbr.one_point_per_voxel else _voxel_sum(g, nbr)  # (R, C_out) grad at each dst row
-            g_pairs = g_rows.index_select(0, nbr.dst)  # (P, C_out)
-            x_pairs = rows.index_select(0, nbr.src)  # (P, C_in) regathered: cheaper than keeping it
-            grad_pairs = torch.empty(x_pairs.shape, dtype=x.dtype, device=x.device)
+            grad_rows = torch.zeros(rows.shape, dtype=grad_x.dtype, device=x.device)
             b = nbr.bounds
-            for k in range(27):
+            for k in range(27):  # offset by offset, as the forward (cache-sized temporaries)
                 s, e = b[k], b[k + 1]
                 if e > s:
-                    grad_w[k] = torch.mm(x_pairs[s:e].t(), g_pairs[s:e])
-                    torch.mm(g_pairs[s:e], w[k].t(), out=grad_pairs[s:e])
+                    g_k = g_rows.index_select(0, nbr.dst[s:e])  # (P_k, C_out)
+                    x_k = rows.index_select(0, nbr.src[s:e])  # (P_k, C_in) regathered: cheaper than keeping it
+                    grad_w[k] = torch.mm(x_k.t(), g_k)
+                    grad_rows.index_add_(0, nbr.src[s:e], torch.mm(g_k, w[k].t()).to(grad_rows.dtype))
                 elif k != CENTRE:
                     grad_w[k].zero_()
-            grad_rows = torch.zeros(rows.shape, dtype=grad_x.dtype, device=x.device)
-            grad_rows.index_add_(0, nbr.src, grad_pairs.to(grad_x.dtype))
             if nbr.one_point_per_voxel:
                 grad_x += grad_rows
             else:  # d mean / d x_j = 1 / count of j's voxel
@@ -307,16 +310,6 @@ def _voxel_sum(g: torch.Tensor, nbr: VoxelNeighbours) -> torch.Tensor:
     return g.new_zeros(nbr.num_voxels, g.shape[1], dtype=acc).index_add_(0, nbr.point_voxel, g.to(acc)).to(g.dtype)
 
 
-def _per_offset_mm(x_pairs: torch.Tensor, w: torch.Tensor, bounds: tuple[int, ...]) -> torch.Tensor:
-    """(P, C_in) gathered rows grouped by offset, (27, C_in, C_out) -> (P, C_out), slice k times w[k]."""
-    y = x_pairs.new_empty(x_pairs.shape[0], w.shape[2])
-    for k in range(27):
-        s, e = bounds[k], bounds[k + 1]
-        if e > s:
-            torch.mm(x_pairs[s:e], w[k], out=y[s:e])
-    return y
-
-
 class SubMConv3d(nn.Module):
     """Submanifold 3x3x3 sparse convolution; weight (27, C_in, C_out) in OFFSETS order."""
 
@@ -340,7 +333,7 @@ class SubMConv3d(nn.Module):
 
 
 TABLE_MAX_CHANNELS = 128
-"""Widest float32 conv (max of C_in, C_out) that takes the table path in inference."""
+"""Widest float32 conv (max of C_in, C_out) that takes the table path in inference (on shared-voxel levels)."""
 TABLE_MIN_ROWS = 16384
 """Fewest rows (points or voxels) of a level where a float32 inference conv takes the table path."""
 
@@ -349,10 +342,11 @@ def _use_table(c_in: int, c_out: int, nbr: VoxelNeighbours, dtype: torch.dtype) 
     """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py, process CPU
     time): with gradients, the pair path in float32 and in bf16 (its backward moves less memory); in bf16
     inference the table path at every width (bf16 GEMMs on AMX gain more from one large GEMM than they lose to the
-    table's ~3x multiply-adds); in float32 inference the table path on large levels of narrow convs (batched
-    planning candidates), the pair path otherwise (e.g. the wide coarse levels of the PTv3 default config)."""
+    table's ~3x multiply-adds); in float32 inference the table path only on large narrow levels where points
+    share voxels (batched planning candidates: robot points of all steps), the pair path otherwise (on the PTv3
+    default config at 50k points the table path made the float32 forward 1.25x slower)."""
     if torch.is_grad_enabled():
         return False
     if dtype in (torch.bfloat16, torch.float16):
         return True
-    return max(c_in, c_out) <= TABLE_MAX_CHANNELS and nbr.num_rows >= TABLE_MIN_ROWS
+    return not nbr.one_point_per_voxel and max(c_in, c_out) <= TABLE_MAX_CHANNELS and nbr.num_rows >= TABLE_MIN_ROWS
