@@ -44,6 +44,13 @@ def _relative(path: str | Path | None, work: Path | None) -> str | None:
     return path.name
 
 
+def _relative_init(train_config: dict | None, work: Path | None) -> dict | None:
+    """The training config with its warm-start checkpoint (init_from) named like the other recorded paths."""
+    if not train_config or not train_config.get("init_from"):
+        return train_config
+    return dict(train_config, init_from=_relative(train_config["init_from"], work))
+
+
 def _data_origin(folder: str | Path | None, work: Path | None) -> dict | None:
     """{'folder', 'seed', 'num_clips'} of a shard folder, from its manifest (seed: `pointworld sim generate`)."""
     if folder is None:
@@ -96,7 +103,7 @@ def main(argv: list[str]) -> int:
         "train_data": [_data_origin(d, args.work) for d in args.data],
         "step": meta.get("step"),
         "training_seconds": meta.get("elapsed_s"),
-        "train_config": meta.get("train_config"),
+        "train_config": _relative_init(meta.get("train_config"), args.work),
     }
     if args.eval is not None:
         result = json.loads(args.eval.read_text())

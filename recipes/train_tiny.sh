@@ -75,3 +75,53 @@ $PY recipes/results_table.py "$WORK/eval.json"
 # 5. ship: inference-format checkpoint + statistics + training/evaluation record
 $PY recipes/ship_checkpoint.py --run "$WORK/pointworld_tiny" --eval "$WORK/eval.json" \
     --out src/pointworld/checkpoints/tiny
+
+# ------------------------------------------------------------------------------------------------------------
+# Stage 2 (issue 11): the grasp/contact signal. Steps 1-5 above made the stage-1 model (the one shipped before);
+# these warm-start it. Measured wall times are on the shared 2-core CPU at load averages 7-14 (recipes/RESULTS.md).
+#   6. more training data (seed 4) and a larger validation split (seed 3, extended to 128 clips: clip i depends
+#      only on (seed, i), so the first 32 are the ones above) and a new held-out test split (seed 11);
+#   7a. `--robot-follow-features --init-from` the stage-1 model: 400 steps. The run was started with --steps 2000,
+#      stopped after its step-200 checkpoint and resumed with --steps 900 (a shorter cosine: the CPU was slower
+#      than planned), then stopped after step 400. train_until reproduces exactly that sequence (resume is exact);
+#   7b. `--robot-follow-gate` added, warm-started from 7a's step-400 checkpoint (the gate head starts nearly
+#      closed): 600 steps;
+#   8. the GBND baseline on the same data, from scratch: 300 steps, then resumed to 600 (all the CPU time there was);
+#   9. evaluation on validation and test, shipping of both checkpoints.
+train_until() {  # CHECKPOINT_FILE COMMAND...: run COMMAND until CHECKPOINT_FILE exists, then stop it
+    local stop=$1
+    shift
+    [ -e "$stop" ] && return 0
+    "$@" &
+    local pid=$!
+    while [ ! -e "$stop" ] && kill -0 $pid 2>/dev/null; do sleep 5; done
+    kill $pid 2>/dev/null || true
+    wait $pid 2>/dev/null || true
+}
+$PW sim generate --out "$WORK/data/train_s4" --num-clips 192 --seed 4 --workers 2 --json > "$WORK/gen_train_s4.json"
+$PW sim generate --out "$WORK/data/val_s3" --num-clips 128 --seed 3 --workers 2 --json > "$WORK/gen_val128.json"
+$PW sim generate --out "$WORK/data/test_s11" --num-clips 96 --seed 11 --workers 2 --json > "$WORK/gen_test_s11.json"
+two=(--data "$WORK/data/train_s1" "$WORK/data/train_s4" --batch-size $BATCH --checkpoint-every 50 --log-every 10
+     --no-progress --json)
+follow=(--preset tiny --robot-follow-features --init-from "$WORK/pointworld_tiny" --out "$WORK/pw_follow"
+        --lr 3e-4 --warmup-steps 50 "${two[@]}")
+train_until "$WORK/pw_follow/checkpoints/step_00000200.safetensors" $PW train "${follow[@]}" --steps 2000 \
+    > /dev/null 2>> "$WORK/train_pw_follow.log"
+train_until "$WORK/pw_follow/checkpoints/step_00000400.safetensors" $PW train "${follow[@]}" --steps 900 \
+    > /dev/null 2>> "$WORK/train_pw_follow.log"
+$PW train --preset tiny --robot-follow-features --robot-follow-gate \
+    --init-from "$WORK/pw_follow/checkpoints/step_00000400.safetensors" --out "$WORK/pw_gate" \
+    --steps 600 --lr 3e-4 --warmup-steps 20 "${two[@]}" > "$WORK/train_pw_gate.json" 2>> "$WORK/train_pw_gate.log"
+for steps in 300 600; do  # two cosine cycles, as stage 1 trains (the second resumes the first exactly)
+    $PW train --model gbnd --out "$WORK/gbnd_s14" --steps $steps --lr 5e-4 --warmup-steps 50 "${two[@]}" \
+        > "$WORK/train_gbnd_s14_$steps.json" 2>> "$WORK/train_gbnd_s14.log"
+done
+for split in val_s3 test_s11; do
+    $PW eval --checkpoint "$WORK/pw_gate" --data "$WORK/data/$split" \
+        --baselines zero_motion,gripper_follow,gbnd --gbnd-checkpoint "$WORK/gbnd_s14" --json > "$WORK/eval2_$split.json"
+    $PY recipes/results_table.py "$WORK/eval2_$split.json"
+done
+$PY recipes/ship_checkpoint.py --run "$WORK/pw_gate" --eval "$WORK/eval2_test_s11.json" --work "$WORK" \
+    --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" --out src/pointworld/checkpoints/tiny
+$PY recipes/ship_checkpoint.py --run "$WORK/gbnd_s14" --eval "$WORK/eval2_test_s11.json" --work "$WORK" \
+    --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" --out src/pointworld/checkpoints/gbnd
