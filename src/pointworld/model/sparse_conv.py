@@ -342,11 +342,12 @@ def _use_table(c_in: int, c_out: int, nbr: VoxelNeighbours, dtype: torch.dtype) 
     """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py, process CPU
     time): with gradients, the pair path in float32 and in bf16 (its backward moves less memory); in bf16
     inference the table path at every width (bf16 GEMMs on AMX gain more from one large GEMM than they lose to the
-    table's ~3x multiply-adds); in float32 inference the table path only on large narrow levels where points
+    table's ~3x multiply-adds); in float32 inference the table path only on large narrow levels where many points
     share voxels (batched planning candidates: robot points of all steps), the pair path otherwise (on the PTv3
     default config at 50k points the table path made the float32 forward 1.25x slower)."""
     if torch.is_grad_enabled():
         return False
     if dtype in (torch.bfloat16, torch.float16):
         return True
-    return not nbr.one_point_per_voxel and max(c_in, c_out) <= TABLE_MAX_CHANNELS and nbr.num_rows >= TABLE_MIN_ROWS
+    shared = nbr.num_voxels <= 0.75 * nbr.point_voxel.shape[0]  # many points per voxel (robot points of all steps)
+    return shared and max(c_in, c_out) <= TABLE_MAX_CHANNELS and nbr.num_rows >= TABLE_MIN_ROWS
