@@ -70,10 +70,27 @@ def matmul_seconds(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: i
     return {"wall_s": statistics.median(wall), "cpu_s": statistics.median(cpu)}
 
 
+def _autocast():
+    """pointworld.model.precision.autocast, or a float32-only stand-in on trees that predate it (so this script
+    also times an older checkout: PYTHONPATH=<old tree>/src python benchmarks/ptv3.py --precisions fp32)."""
+    try:
+        from pointworld.model.precision import autocast
+    except ImportError:
+        import contextlib
+
+        def autocast(precision: str, device: str = "cpu"):
+            if precision != "fp32":
+                raise SystemExit("this pointworld tree has no pointworld.model.precision: use --precisions fp32")
+            return contextlib.nullcontext()
+
+    return autocast
+
+
 def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
     """One (points, mode, precision) case in this process."""
-    from pointworld.model.precision import autocast
     from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
+
+    autocast = _autocast()
 
     cfg = ptv3_default_config()
     torch.manual_seed(0)
@@ -131,9 +148,12 @@ def main() -> None:
         print(json.dumps(run_case(int(n), mode, precision, args.repeats)))
         return
 
-    from pointworld.model.precision import bf16_support
+    try:
+        from pointworld.model.precision import bf16_support
 
-    bf16_ok, bf16_why = bf16_support("cpu")
+        bf16_ok, bf16_why = bf16_support("cpu")
+    except ImportError:  # an older tree (see _autocast)
+        bf16_ok, bf16_why = False, "this pointworld tree has no pointworld.model.precision"
     points = [int(p) for p in args.points.split(",") if p and not (args.skip_50k and int(p) == 50000)]
     threads = [int(t) for t in args.threads.split(",") if t]
     result: dict = {"torch": torch.__version__, "bf16": bf16_why, "cases": [], "skipped": []}
