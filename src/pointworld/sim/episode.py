@@ -60,7 +60,7 @@ class EpisodeConfig:
 
     fps: float = 20.0
     """Recording rate (Hz); after the pipeline's downsampling by 2 frames are 0.1 s apart, the model's step."""
-    duration: float = 14.0
+    duration: float = 10.0
     """Longest episode (s); the script is cut there."""
     width: int = 320
     """Image width (pixels)."""

@@ -19,7 +19,7 @@ def register_episode(sim_sub) -> None:
     e.add_argument("--seed", type=int, default=0, help="episode seed (the category cycles with it by default)")
     e.add_argument("--category", choices=("rigid", "articulated", "deformable"), default=None,
                    help="scene kind (default: by seed)")
-    e.add_argument("--duration", type=float, default=None, help="longest episode in seconds (default 14)")
+    e.add_argument("--duration", type=float, default=None, help="longest episode in seconds (default 10)")
     e.add_argument("--fps", type=float, default=None, help="recording rate (default 20 Hz)")
     e.add_argument("--width", type=int, default=None, help="image width (default 320)")
     e.add_argument("--height", type=int, default=None, help="image height (default 180)")
