@@ -84,7 +84,12 @@ def test_rect_and_box_selection_save_as_boxes(server, push_box_env, tmp_path):
     # A camera 1 m above the box looking straight down; a screen rectangle around the image centre.
     viewer.select_rect((0.0, 1.0, 0.0, 0.0), box.mean(0) + [0, 0, 1.0], np.pi / 3, 1.0, (0.4, 0.4), (0.6, 0.6))
     spec = viewer.select_spec["box"]
-    assert np.all(np.asarray(spec["min"]) <= box.min(0) + 1e-3) and np.all(np.asarray(spec["max"]) >= box.max(0) - 1e-3)
+    lo, hi = np.asarray(spec["min"]), np.asarray(spec["max"])
+    # The segmentation counts points within 8 mm of the table plane (z = 0) as table: the box's lowest
+    # side points are not object points, so the box spec must cover the box above that margin only.
+    above = box[box[:, 2] > 0.008 + 1e-3]
+    assert np.all(lo[:2] <= box.min(0)[:2] + 1e-3) and np.all(hi >= box.max(0) - 1e-3)
+    assert lo[2] <= above[:, 2].min() + 1e-3
     assert spec["min"][2] > 0.0  # the table under the box is not part of the selection
     viewer.select_box([-1, -1, -1], [1, 1, 0.005])
     assert viewer.task_dict()["select"] == {"box": {"min": [-1.0, -1.0, -1.0], "max": [1.0, 1.0, 0.005]}}
