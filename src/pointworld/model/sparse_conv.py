@@ -151,6 +151,20 @@ def _compute_dtype(x: torch.Tensor) -> torch.dtype:
     return x.dtype
 
 
+def _save_ctx(ctx, x, w, rows, nbr, bias, feat, weight) -> None:  # noqa: ANN001
+    """What both convolution Functions keep for their backward (the compute-dtype inputs, the kernel map)."""
+    ctx.save_for_backward(x, w, rows)
+    ctx.nbr = nbr
+    ctx.has_bias = bias is not None
+    ctx.dtypes = (feat.dtype, weight.dtype)
+
+
+def _load_ctx(ctx, grad_out):  # noqa: ANN001
+    """(x, w, rows, neighbours, (feat dtype, weight dtype), grad_out in the compute dtype) saved by _save_ctx."""
+    x, w, rows = ctx.saved_tensors
+    return x, w, rows, ctx.nbr, ctx.dtypes, grad_out.to(x.dtype)
+
+
 class _SubMConvFunction(torch.autograd.Function):
     """out = centre GEMM + pair gather-GEMM-scatter + bias, with the backward written out (see module doc)."""
 
@@ -176,19 +190,13 @@ class _SubMConvFunction(torch.autograd.Function):
                 out += acc.index_select(0, nbr.point_voxel)
         if bias is not None:
             out += bias.to(acc_dtype)
-        ctx.save_for_backward(x, w, rows)
-        ctx.nbr = nbr
-        ctx.has_bias = bias is not None
-        ctx.dtypes = (feat.dtype, weight.dtype)
+        _save_ctx(ctx, x, w, rows, nbr, bias, feat, weight)
         return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):  # noqa: ANN001
-        x, w, rows = ctx.saved_tensors
-        nbr: VoxelNeighbours = ctx.nbr
-        feat_dtype, weight_dtype = ctx.dtypes
-        g = grad_out.to(x.dtype)  # (N, C_out)
+        x, w, rows, nbr, (feat_dtype, weight_dtype), g = _load_ctx(ctx, grad_out)  # g: (N, C_out)
         # empty, not zeros: every slice is written below (a fresh zero fill of a 27 x 512 x 512 gradient is
         # a measurable part of a backward)
         grad_w = torch.empty(w.shape, dtype=torch.promote_types(weight_dtype, torch.float32), device=w.device)
@@ -239,19 +247,13 @@ class _SubMConvTableFunction(torch.autograd.Function):
             out = torch.mm(x, w[CENTRE]).to(acc_dtype) + out_rows.index_select(0, nbr.point_voxel)
         if bias is not None:
             out += bias.to(acc_dtype)
-        ctx.save_for_backward(x, w, rows)
-        ctx.nbr = nbr
-        ctx.has_bias = bias is not None
-        ctx.dtypes = (feat.dtype, weight.dtype)
+        _save_ctx(ctx, x, w, rows, nbr, bias, feat, weight)
         return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):  # noqa: ANN001
-        x, w, rows = ctx.saved_tensors
-        nbr: VoxelNeighbours = ctx.nbr
-        feat_dtype, weight_dtype = ctx.dtypes
-        g = grad_out.to(x.dtype)  # (N, C_out)
+        x, w, rows, nbr, (feat_dtype, weight_dtype), g = _load_ctx(ctx, grad_out)  # g: (N, C_out)
         table = nbr.table()
         c_in, c_out = w.shape[1], w.shape[2]
         g_rows = g if nbr.one_point_per_voxel else _voxel_sum(g, nbr)  # (R, C_out)
