@@ -6,11 +6,22 @@ in index order through ShardWriter, so the shards' bytes depend only on (S, N) a
 Resuming skips clip ids already in the manifest; the manifest's `stats` accumulate over runs. An
 interrupted run loses only its unfinished shard, so rerunning it ends with the uninterrupted bytes;
 growing a finished folder to a larger N keeps its shards (the last may be partial) and appends new ones.
+
+Splitting over machines (`rank/world_size`, any scheduler): the clips fall into blocks of
+CLIPS_PER_SHARD consecutive indices, block b being the shard sim-b of a one-machine run; block b goes to
+rank b mod world_size, which writes it as its own shard folder out/parts/block-BBBBBB/ (resumable, as
+above). Because a shard's bytes depend only on its clips, `merge_parts(out)` (`pointworld sim merge`)
+hard-links every block's shard to out/sim-BBBBBB.tar and writes one manifest: the union of the ranks
+is byte-identical to a one-machine run of the same (seed, N).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import multiprocessing as mp
+import os
+import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,12 +29,15 @@ from typing import Any
 
 from tqdm import tqdm
 
-from pointworld.data.shards import ShardWriter
+from pointworld.atomic import atomic_write_text
+from pointworld.data.shards import MANIFEST_NAME, ShardWriter, _build_manifest, load_manifest, shard_file_name
 from pointworld.sim.clip import TIME_BUCKETS, ClipConfig, ClipResult, clip_id_for, make_clip
 from pointworld.sim.scene import CATEGORIES
 
 SHARD_PREFIX = "sim"
 CLIPS_PER_SHARD = 16
+PARTS_DIR = "parts"
+"""Where the ranks of a split run write their blocks (out/parts/block-BBBBBB/)."""
 HAS_MOVING_POINTS = 10
 """A clip 'contains moving points' if at least this many of its points move (> MOVING_THRESHOLD)."""
 
@@ -103,11 +117,14 @@ def _results(seed: int, pending: list[int], workers: int, cfg: ClipConfig) -> It
 
 def generate(
     out: str | Path, num_clips: int, seed: int = 0, workers: int = 1, cfg: ClipConfig | None = None,
-    progress: bool = True,
+    progress: bool = True, rank: int = 0, world_size: int = 1,
 ) -> dict[str, Any]:
     """Write clips 0..num_clips-1 of run `seed` into `out` (resuming what is there); returns the manifest
-    with `summary` added. workers = 0 runs in this process."""
+    with `summary` added. workers = 0 runs in this process. With world_size > 1 only this rank's blocks
+    are written, under out/parts/ (see the module docstring and merge_parts); returns this rank's report."""
     cfg = cfg or ClipConfig()
+    if world_size < 1 or not 0 <= rank < world_size:
+        raise ValueError(f"--rank/--world-size: need 0 <= rank < world_size, got rank={rank}, world_size={world_size}")
     if num_clips < 1:
         raise ValueError(f"num_clips: must be >= 1, got {num_clips}")
     if workers < 0:
@@ -116,6 +133,8 @@ def generate(
         raise ValueError(f"seed: must be >= 0, got {seed}")
     if Path(out).exists() and not Path(out).is_dir():
         raise ValueError(f"out: {out} is a file; expected a shard folder (new or to resume)")
+    if world_size > 1:
+        return _generate_rank(Path(out), num_clips, seed, workers, cfg, progress, rank, world_size)
     # compact: lossless (data.flow_codec), ~14x smaller than plain .npy members on simulated clips
     writer = ShardWriter(out, prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD, resume=True, compact=True)
     stored = writer.existing_clip_ids
@@ -140,4 +159,138 @@ def generate(
     bar.close()
     manifest = writer.manifest()
     manifest["summary"] = summarize(stats, manifest.get("num_clips", len(writer.existing_clip_ids)))
+    return manifest
+
+
+# ----------------------------------------------------------------------------------------------
+# split runs: blocks per rank, then one merge
+
+
+def num_blocks(num_clips: int) -> int:
+    """Blocks (= shards of a one-machine run) that num_clips clips fill."""
+    return math.ceil(num_clips / CLIPS_PER_SHARD)
+
+
+def block_folder(out: Path, block: int) -> Path:
+    return out / PARTS_DIR / f"block-{block:06d}"
+
+
+def _generate_rank(out: Path, num_clips: int, seed: int, workers: int, cfg: ClipConfig, progress: bool,
+                   rank: int, world_size: int) -> dict[str, Any]:
+    """Write this rank's blocks (block b: clips b*CLIPS_PER_SHARD.. of the run) into out/parts/block-b/."""
+    mine = [b for b in range(num_blocks(num_clips)) if b % world_size == rank]
+    ranges = {b: range(b * CLIPS_PER_SHARD, min((b + 1) * CLIPS_PER_SHARD, num_clips)) for b in mine}
+    writers, stats, pending = {}, {}, []
+    for b in mine:
+        w = ShardWriter(block_folder(out, b), prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD,
+                        resume=True, compact=True)
+        split = w.stats.get("split")
+        if w.num_clips and (w.stats.get("seed"), split) != (seed, dict(num_clips=num_clips, block=b)):
+            w.abort_open_shard()
+            raise ValueError(f"--out: {block_folder(out, b)} belongs to another run (seed {w.stats.get('seed')}, "
+                             f"split {split}), not seed {seed} with {num_clips} clips; use another folder")
+        writers[b], stats[b] = w, w.stats.get("generator") or empty_stats()
+        pending += [i for i in ranges[b] if clip_id_for(seed, i) not in w]
+    total = sum(len(r) for r in ranges.values())
+    bar = tqdm(total=total, initial=total - len(pending), unit="clip", disable=not progress,
+               desc=f"sim generate rank {rank}/{world_size}", dynamic_ncols=True,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_noinv_fmt}]")
+    tic, last = time.perf_counter(), time.perf_counter()
+    try:
+        for index, res in _results(seed, pending, workers, cfg):
+            b = index // CLIPS_PER_SHARD
+            st = stats[b]
+            _update_stats(st, res)
+            now = time.perf_counter()
+            st["wall_seconds"] += now - last
+            last = now
+            writers[b].write(res.clip, stats=dict(seed=seed, generator=st, split=dict(num_clips=num_clips, block=b)))
+            bar.update(1)
+    except BaseException:
+        for w in writers.values():
+            w.abort_open_shard()
+        raise
+    for b, w in writers.items():
+        w.close(dict(seed=seed, generator=stats[b], split=dict(num_clips=num_clips, block=b)))
+    bar.close()
+    return dict(out=str(out), rank=rank, world_size=world_size, blocks=mine, clips=total,
+                seconds=time.perf_counter() - tic,
+                next=f"after every rank has finished: pointworld sim merge --out {out}")
+
+
+def _sum_stats(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Add the generator statistics of blocks (counts and seconds add; wall_seconds is the sum of the ranks'
+    busy time, not elapsed time)."""
+    total = empty_stats()
+    for st in parts:
+        for key in ("categories", "behaviours"):
+            for k, v in st[key].items():
+                total[key][k] = total[key].get(k, 0) + v
+        f, g = total["filter"], st["filter"]
+        f["accepted"] += g["accepted"]
+        f["rejected"] += g["rejected"]
+        for k, v in g["rejected_by_reason"].items():
+            f["rejected_by_reason"][k] = f["rejected_by_reason"].get(k, 0) + v
+        for key in ("points", "non_negative"):
+            for k, v in st[key].items():
+                total[key][k] += v
+        for k, v in st["seconds"].items():
+            total["seconds"][k] = total["seconds"].get(k, 0.0) + v
+        total["wall_seconds"] += st["wall_seconds"]
+    return total
+
+
+def merge_parts(out: str | Path) -> dict[str, Any]:
+    """Join the blocks of a split run (out/parts/block-*) into the shard folder `out`: hard links (copies
+    across file systems) named as a one-machine run names its shards, and one manifest. Refuses while a
+    block is missing or unfinished, naming the ranks to rerun; the blocks stay, so merging again is safe."""
+    out = Path(out)
+    root = out / PARTS_DIR
+    if not root.is_dir():
+        raise ValueError(f"--out: {out} has no {PARTS_DIR}/ folder; run `pointworld sim generate --rank R "
+                         "--world-size W` first")
+    top = out / MANIFEST_NAME
+    if top.is_file() and not (load_manifest(out).get("stats") or {}).get("merged_blocks"):
+        raise ValueError(f"--out: {top} was written by a one-machine run, not a merge; merging would replace it. "
+                         "Use a new --out for split runs")
+    folders = sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("block-"))
+    if not folders:
+        raise ValueError(f"--out: {root} holds no block folders yet; run the ranks first")
+    manifests = {int(p.name.split("-")[1]): load_manifest(p) for p in folders if (p / MANIFEST_NAME).is_file()}
+    splits = {json.dumps(m["stats"].get("split", {}).get("num_clips")) for m in manifests.values()}
+    seeds = {m["stats"].get("seed") for m in manifests.values()}
+    if len(splits) != 1 or len(seeds) != 1 or None in seeds:
+        raise ValueError(f"--out: the blocks under {root} come from different runs (seeds {sorted(map(str, seeds))}, "
+                         f"clip counts {sorted(splits)}); use one folder per run")
+    num_clips = json.loads(splits.pop())
+    seed = seeds.pop()
+    nb = num_blocks(num_clips)
+    missing = []
+    for b in range(nb):
+        want = len(range(b * CLIPS_PER_SHARD, min((b + 1) * CLIPS_PER_SHARD, num_clips)))
+        if b not in manifests or manifests[b]["num_clips"] != want:
+            missing.append(b)
+    if missing:
+        raise ValueError(f"--out: blocks {missing[:8]}{' ...' if len(missing) > 8 else ''} of {nb} are missing or "
+                         "unfinished; rerun the ranks that own them (block b belongs to rank b mod world_size), "
+                         "then merge again")
+    shards, n = [], 0
+    for b in range(nb):
+        for entry in manifests[b]["shards"]:
+            name = shard_file_name(SHARD_PREFIX, n)
+            tmp = out / f".{name}.tmp"
+            if tmp.exists():
+                tmp.unlink()
+            try:
+                os.link(block_folder(out, b) / entry["file"], tmp)
+            except OSError:
+                shutil.copyfile(block_folder(out, b) / entry["file"], tmp)
+            os.replace(tmp, out / name)
+            shards.append(dict(entry, file=name))
+            n += 1
+    stats = dict(seed=seed, generator=_sum_stats([manifests[b]["stats"]["generator"] for b in range(nb)]),
+                 merged_blocks=nb)
+    manifest = _build_manifest(SHARD_PREFIX, CLIPS_PER_SHARD, shards, stats)
+    atomic_write_text(out / MANIFEST_NAME, json.dumps(manifest, indent=1, allow_nan=False) + "\n")
+    manifest["summary"] = summarize(stats["generator"], manifest["num_clips"])
     return manifest
