@@ -79,6 +79,11 @@ class LossConfig:
     """Fixed log-variance for simulation clips when the batch has no real clips (0 = σ of one residual_scale)."""
     sim_supervise_all: bool = True
     """A.7: on simulation clips all scene points contribute (visibility ignored; depth validity still applies)."""
+    gate_weight: float = 0.0
+    """Weight of the auxiliary gate loss (ModelConfig.robot_follow_gate): BCE of the gate against the share of
+    the nearest robot point's motion the ground truth follows (train.loss.gate_loss). 0 = off (the paper's loss)."""
+    gate_min_motion: float = 0.005
+    """Gate loss: only point-steps whose nearest robot point moved at least this far (metres) are supervised."""
 
 
 @dataclass(frozen=True)
@@ -239,6 +244,10 @@ class ModelConfig:
     robot_follow_gate: bool = False
     """Add g * (that nearest-robot-point motion) to each predicted displacement, g = sigmoid of a per-point,
     per-step head output: a learned gripper_follow for grasped and carried points. False = the paper's head."""
+    robot_follow_gate_inputs: bool = False
+    """With robot_follow_gate: the gate's logit also gets a small MLP of the point's raw normalised scene
+    features (distances to the robot at every step, gripper openness, the follow motion), so whether and when a
+    point is carried need not pass through the backbone first. False = the gate reads backbone features only."""
 
 
 def _stages(depths, channels, heads, patch=256):

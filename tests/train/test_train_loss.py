@@ -136,3 +136,39 @@ def test_loss_rejects_wrong_shapes(rng):
         pointworld_loss(torch.zeros(2, 9, 3), torch.zeros(2, 10), batch, LossConfig())
     with pytest.raises(ValueError, match="log_variance"):
         pointworld_loss(torch.zeros(2, 10, 3), torch.zeros(3, 10), batch, LossConfig())
+
+
+def test_gate_loss_equals_hand_computed_value(rng):
+    cfg = LossConfig(gate_weight=0.5)
+    # point 0 is carried (moves 3 cm with its robot point), point 1 stays while its robot point moves 2 cm
+    clip = _two_point_clip(rng, [[0.03, 0, 0], [1.0, 0, 0]], [True, True])
+    batch = collate_clips([clip])
+    follow = torch.tensor([[[0.03, 0, 0], [0.0, 0.02, 0]]])  # (H, N, 3)
+    logit = torch.tensor([[0.4, -1.0]])
+    pred, s = batch.future_positions.clone(), torch.zeros(1, 2)
+    loss, parts = pointworld_loss(pred, s, batch, cfg, gate_aux=(logit, follow))
+    m = [_sigmoid(100 * (0.03 - 0.01)), _sigmoid(100 * (0.0 - 0.01))]
+    w = [mi / sum(m) for mi in m]
+    # targets: share of the robot's motion followed, 1 and 0; BCE with logits
+    bce = [-math.log(_sigmoid(0.4)), -math.log(1 - _sigmoid(-1.0))]
+    gate = sum(wi * bi for wi, bi in zip(w, bce))
+    assert parts["gate"] == pytest.approx(gate, rel=1e-5)
+    assert loss.item() == pytest.approx(0.5 * gate, rel=1e-5)  # the Huber term is 0 here (exact prediction)
+
+
+def test_gate_loss_skips_still_robot_points_and_clamps_the_share(rng):
+    from pointworld.train.loss import gate_targets
+
+    cfg = LossConfig(gate_weight=1.0, gate_min_motion=0.005)
+    # point 0 moves twice as far as its robot point (share clamps to 1); point 1's robot point moves 1 mm (skipped)
+    clip = _two_point_clip(rng, [[0.04, 0, 0], [1.01, 0, 0]], [True, True])
+    batch = collate_clips([clip])
+    follow = torch.tensor([[[0.02, 0, 0], [0.001, 0, 0]]])
+    target, eligible = gate_targets(follow, batch, cfg)
+    assert target[0, 0].item() == pytest.approx(1.0)
+    assert eligible.tolist() == [[True, False]]
+    logit = torch.tensor([[0.0, 3.0]], requires_grad=True)
+    _, parts = pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, cfg, gate_aux=(logit, follow))
+    assert parts["gate"] == pytest.approx(math.log(2.0), rel=1e-5)  # only point 0: BCE(σ(0), 1)
+    with pytest.raises(ValueError, match="gate"):
+        pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, cfg)

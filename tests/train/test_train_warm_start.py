@@ -78,3 +78,29 @@ def test_follow_gate_adds_the_gated_robot_motion_and_warm_starts_nearly_closed(r
         gated.gate_head.bias.fill_(50.0)  # fully open: every point moves with its nearest robot point on top
         opened, _ = gated(batch)
     torch.testing.assert_close(opened - base, follow, atol=1e-6, rtol=0)
+
+
+def test_gate_inputs_warm_start_keeps_the_gate_and_the_mlp_reads_raw_features(rng, tmp_path):
+    cfg = fast_config(horizon=3, robot_follow_features=True, robot_follow_gate=True)
+    torch.manual_seed(0)
+    old = PointWorldModel(cfg).eval()
+    with torch.no_grad():
+        old.gate_head.bias.fill_(0.1)  # a partly open gate, as a trained one
+    path = tmp_path / "old.safetensors"
+    save_checkpoint(path, old.state_dict(), None, {"step": 1, "model": model_spec("pointworld", cfg)})
+    new = PointWorldModel(dataclasses.replace(cfg, robot_follow_gate_inputs=True)).eval()
+    assert warm_start(new, path)["added"] == sorted(f"gate_mlp.{i}.{p}" for i in (0, 2) for p in ("bias", "weight"))
+    batch = collate_clips([random_flow_clip(rng, num_points=60, horizon=3)])
+    with torch.no_grad():
+        torch.testing.assert_close(old(batch)[0], new(batch)[0])  # zero output layer: the same function
+        new.gate_mlp[2].bias.fill_(10.0)  # the MLP alone can open the gate
+        opened, _ = new(batch)
+        follow = robot_follow_displacements(batch).view(-1, 3, 3).permute(1, 0, 2)
+        base_open = old(batch)[0] + (1 - torch.sigmoid(torch.tensor(10.0 * 0.1))) * follow
+    torch.testing.assert_close(opened, base_open, atol=1e-5, rtol=0)
+    new.train()
+    new(batch)
+    logit, follow_aux = new.gate_aux  # what the training loss reads
+    assert logit.shape == (3, 60) and follow_aux.shape == (3, 60, 3)
+    with pytest.raises(ValueError, match="robot_follow_gate"):
+        PointWorldModel(dataclasses.replace(cfg, robot_follow_gate=False, robot_follow_gate_inputs=True))

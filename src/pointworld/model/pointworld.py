@@ -46,6 +46,7 @@ GATE_INIT_BIAS = -6.0  # ModelConfig.robot_follow_gate starts nearly closed: sig
 # The gate logit is GATE_GAIN x the head's output: Adam moves a weight by ~lr per step whatever its gradient,
 # so the gain lets a fine-tune of a few hundred steps open the gate from -6 to well above 0 where it should.
 GATE_GAIN = 10.0
+GATE_MLP_HIDDEN = 64  # ModelConfig.robot_follow_gate_inputs: hidden width of the gate's raw-feature MLP
 
 
 def scene_input_dim(cfg: ModelConfig) -> int:
@@ -130,11 +131,21 @@ class PointWorldModel(nn.Module):
             self.gate_head = nn.Linear(c, cfg.horizon)
             nn.init.zeros_(self.gate_head.weight)
             nn.init.constant_(self.gate_head.bias, GATE_INIT_BIAS / GATE_GAIN)
+        if cfg.robot_follow_gate_inputs:
+            if not cfg.robot_follow_gate:
+                raise ValueError("robot_follow_gate_inputs: needs robot_follow_gate (it feeds that gate)")
+            # zero last layer: a warm-started gate keeps its old logits until the MLP learns something
+            width = GATE_MLP_HIDDEN
+            self.gate_mlp = nn.Sequential(nn.Linear(ds, width), nn.GELU(), nn.Linear(width, cfg.horizon))
+            nn.init.zeros_(self.gate_mlp[2].weight)
+            nn.init.zeros_(self.gate_mlp[2].bias)
+        # (gate logits (H, N), follow motion (H, N, 3)) of the last training forward, for train.loss.gate_loss
+        self.gate_aux: tuple[torch.Tensor, torch.Tensor] | None = None
 
     # ------------------------------------------------------------------------------------------
     def embed_scene(self, scene_feat: torch.Tensor, image_feat: torch.Tensor | None) -> torch.Tensor:
-        """(sum N, Ds) raw features (+ (sum N, D_img) 2D features) -> (sum N, C0) tokens."""
-        x = self.scene_norm(self.scene_embed((scene_feat - self.scene_mean) / self.scene_std))
+        """(sum N, Ds) normalised raw features (+ (sum N, D_img) 2D features) -> (sum N, C0) tokens."""
+        x = self.scene_norm(self.scene_embed(scene_feat))
         if not self.image_dim:
             return x
         y = self.image_norm(self.image_embed(image_feat))
@@ -157,6 +168,7 @@ class PointWorldModel(nn.Module):
         scene_feat, robot_feat = _features(batch, follow if cfg.robot_follow_features else False)
         T, r = batch.robot_positions.shape[:2]
         n = batch.scene_points.shape[0]
+        scene_feat = (scene_feat - self.scene_mean) / self.scene_std
         scene_tok = self.embed_scene(scene_feat, image_feat)
         robot_tok = self.robot_norm(self.robot_embed((robot_feat - self.robot_mean) / self.robot_std))
         # the backbone's residual stream in the input's dtype (float32 also under bf16 autocast)
@@ -167,8 +179,13 @@ class PointWorldModel(nn.Module):
         out = self.head(feat).to(batch.scene_points.dtype).view(n, H, 4)  # float32 outputs (and loss) under autocast
         displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
         if cfg.robot_follow_gate:  # a learned gripper_follow: carried points copy their robot point's motion
-            gate = torch.sigmoid(GATE_GAIN * self.gate_head(feat).to(displacement.dtype)).T  # (H, N)
-            displacement = displacement + gate[..., None] * follow.view(n, H, 3).permute(1, 0, 2)
+            logit = self.gate_head(feat).to(displacement.dtype)  # (N, H)
+            if cfg.robot_follow_gate_inputs:
+                logit = logit + self.gate_mlp(scene_feat).to(displacement.dtype)
+            logit = GATE_GAIN * logit.T  # (H, N)
+            follow = follow.view(n, H, 3).permute(1, 0, 2)  # (H, N, 3)
+            displacement = displacement + torch.sigmoid(logit)[..., None] * follow
+            self.gate_aux = (logit, follow) if self.training else None
         log_variance = out[..., 3].T.contiguous()  # (H, N)
         return batch.scene_points[None] + displacement, log_variance
 

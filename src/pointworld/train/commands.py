@@ -13,7 +13,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from pointworld.config import GBNDConfig, TrainConfig, run_preprocess_config
+from pointworld.config import GBNDConfig, LossConfig, TrainConfig, run_preprocess_config
 from pointworld.data.opening import open_shards
 from pointworld.model.registry import MODEL_NAMES
 from pointworld.reporting import emit
@@ -74,6 +74,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="PointWorld: add each scene point's nearest-robot-point motion to its inputs (grasp signal)")
     p.add_argument("--robot-follow-gate", action="store_true",
                    help="PointWorld: add a learned gate times that motion to the predicted displacement")
+    p.add_argument("--robot-follow-gate-inputs", action="store_true",
+                   help="PointWorld: the gate also reads the raw scene features (robot distances, openness) "
+                        "through a small MLP; needs --robot-follow-gate")
+    p.add_argument("--gate-loss-weight", type=float, default=LossConfig().gate_weight,
+                   help="weight of the auxiliary gate loss (BCE against the share of the robot's motion the "
+                        "ground truth follows; needs --robot-follow-gate); 0 = off")
     p.add_argument("--init-from", default=None,
                    help="warm start a fresh run from this checkpoint (file or run folder); see train.warm_start")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
@@ -120,6 +126,12 @@ def _config(args: argparse.Namespace) -> TrainConfig:
             raise ValueError(f"--{name.replace('_', '-')}: must be a positive length in metres, got {value}")
     if args.max_scene_points is not None and args.max_scene_points < 1:
         raise ValueError(f"--max-scene-points: must be at least 1, got {args.max_scene_points}")
+    if not args.gate_loss_weight >= 0:
+        raise ValueError(f"--gate-loss-weight: must be non-negative, got {args.gate_loss_weight}")
+    if args.gate_loss_weight > 0 and not args.robot_follow_gate:
+        raise ValueError("--gate-loss-weight: the gate loss needs --robot-follow-gate")
+    if args.robot_follow_gate_inputs and not args.robot_follow_gate:
+        raise ValueError("--robot-follow-gate-inputs: feeds the gate, so it needs --robot-follow-gate")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
         raise ValueError(f"--domain-weights: need one weight per --data folder ({len(args.data)})")
     return TrainConfig(
@@ -132,6 +144,7 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
         displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
         max_scene_points=args.max_scene_points, init_from=args.init_from,
+        loss=LossConfig(gate_weight=args.gate_loss_weight),
     )
 
 
@@ -172,7 +185,8 @@ def run_train(args: argparse.Namespace) -> int:
 
         base = default_model_config("pointworld", cfg.preset, horizon if cfg.rollout == "chunked" else 1)
         model_cfg = dataclasses.replace(base, robot_follow_features=args.robot_follow_features,
-                                        robot_follow_gate=args.robot_follow_gate)
+                                        robot_follow_gate=args.robot_follow_gate,
+                                        robot_follow_gate_inputs=args.robot_follow_gate_inputs)
     if args.init_from and not Path(args.init_from).exists():
         raise FileNotFoundError(f"--init-from: no such checkpoint file or run folder {args.init_from}")
     trainer = Trainer(cfg, args.out, sources, eval_clips=eval_clips, model_cfg=model_cfg, horizon=horizon,

@@ -77,12 +77,44 @@ def sim_log_variance(
     return torch.where(stats[1] > 0, (stats[0] / stats[1].clamp_min(1)).clamp_min(1e-30).log(), fixed)
 
 
+def gate_targets(follow: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the robot-follow gate should be, from the ground truth: (target (H, N) in [0, 1], eligible (H, N)).
+
+    follow: (H, sum N, 3) the motion of each point's nearest robot point. The target is the share of that
+    motion the true displacement follows, c = clamp(<P_k - x_0, f> / |f|^2, 0, 1): 1 for a carried point, 0 for
+    one that stays while the robot moves. Eligible: supervised point-steps whose robot point moved at least
+    cfg.gate_min_motion (elsewhere the gate multiplies nothing and has nothing to learn).
+    """
+    f = follow.float()
+    f2 = (f * f).sum(-1)  # (H, N)
+    share = ((batch.future_positions - batch.scene_points[None]).float() * f).sum(-1) / f2.clamp_min(1e-12)
+    eligible = supervision_mask(batch, cfg) & (f2 >= cfg.gate_min_motion**2)
+    return share.clamp(0.0, 1.0), eligible
+
+
+def gate_loss(logit: torch.Tensor, follow: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
+    """Auxiliary gate loss: Σ_clips Σ_{k,i} w BCE(σ(logit), c) / B, with c, eligibility from gate_targets.
+
+    logit: (H, sum N) gate logits (the gate is σ(logit)); w is the movement likelihood m restricted to eligible
+    point-steps and normalised to sum 1 per clip, so moving points dominate as in the main loss, while the many
+    still points near a moving robot (m ~ 0.27) teach the gate to stay shut.
+    """
+    target, eligible = gate_targets(follow, batch, cfg)
+    m = movement_likelihood(batch, cfg) * eligible
+    clip = batch.scene_batch_index()
+    per_clip = torch.zeros(batch.batch_size, dtype=m.dtype, device=m.device).index_add_(0, clip, m.sum(0))
+    w = torch.where(per_clip[clip] > 0, m / per_clip[clip].clamp_min(1e-12), torch.zeros_like(m))
+    bce = F.binary_cross_entropy_with_logits(logit.float(), target, reduction="none")
+    return (w * bce).sum() / batch.batch_size
+
+
 def pointworld_loss(
     positions: torch.Tensor,
     log_variance: torch.Tensor,
     batch: PackedBatch,
     cfg: LossConfig,
     group: object | None = None,
+    gate_aux: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The training loss of a batch.
 
@@ -90,7 +122,9 @@ def pointworld_loss(
     batch: PackedBatch with future_positions (H, sum N, 3) and visibility (H, sum N).
     Returns (scalar loss, parts) where parts holds floats: loss, huber (Σ w ρ, mean over clips),
     log_var (mean s over supervised real points, nan if none), sim_log_var (the constant used),
-    supervised (fraction of supervised point-steps).
+    supervised (fraction of supervised point-steps), and gate (the gate loss) when it is on.
+    gate_aux: (gate logits (H, sum N), follow motion (H, sum N, 3)) of the forward (PointWorldModel.gate_aux);
+    with cfg.gate_weight > 0 the loss adds gate_weight x gate_loss.
     """
     gt = batch.future_positions
     if positions.shape != gt.shape:
@@ -112,6 +146,14 @@ def pointworld_loss(
     terms = weights * (rho * torch.exp(-s) + s)  # (H, sum N)
     loss = terms.sum() / batch.batch_size
 
+    gate = None
+    if cfg.gate_weight > 0:
+        if gate_aux is None:
+            raise ValueError("loss.gate_weight: the model has no robot-follow gate output (train with "
+                             "--robot-follow-gate, or set the gate loss weight to 0)")
+        gate = gate_loss(gate_aux[0], gate_aux[1], batch, cfg)
+        loss = loss + cfg.gate_weight * gate
+
     real_mask = mask & ~point_is_sim
     with torch.no_grad():
         parts = {
@@ -121,4 +163,6 @@ def pointworld_loss(
             "sim_log_var": float(s_sim),
             "supervised": float(mask.float().mean()),
         }
+        if gate is not None:
+            parts["gate"] = float(gate.detach())
     return loss, parts

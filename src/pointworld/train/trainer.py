@@ -62,7 +62,7 @@ RESUMABLE_CHANGES = frozenset(
      "normalization_clips", "precision"}
 )
 LOG_COLUMNS = ("step", "loss", "huber", "log_var", "sim_log_var", "supervised", "lr", "grad_norm", "clips_per_s",
-               "elapsed_s")
+               "elapsed_s", "gate")
 EVAL_COLUMNS = ("step", "l2", "l2_moved", "l2_static", "num_clips")
 
 
@@ -298,7 +298,8 @@ class Trainer:
         use_amp = (cfg.amp and self.info.device.type == "cuda") or cfg.precision == "bf16"
         with torch.autocast(device_type=self.info.device.type, dtype=torch.bfloat16, enabled=use_amp):
             positions, log_var = rollout_forward(self.ddp, batch, cfg.rollout, self.step, cfg.self_feeding_warmup)
-        loss, parts = pointworld_loss(positions, log_var, batch, cfg.loss)
+        gate_aux = getattr(self.model, "gate_aux", None) if cfg.rollout == "chunked" else None
+        loss, parts = pointworld_loss(positions, log_var, batch, cfg.loss, gate_aux=gate_aux)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training: non-finite loss at step {self.step}: {parts}")
         self.optimizer.zero_grad(set_to_none=True)

@@ -17,8 +17,9 @@ from torch import nn
 
 # Parameters/buffers whose last (input-channel) dimension may be wider in the new model than in the checkpoint.
 WIDENED = ("scene_embed.weight", "scene_mean", "scene_std")
-# Modules the new model may add (ModelConfig.robot_follow_gate): they keep their own near-closed initialisation.
-ADDED = ("gate_head.",)
+# Modules the new model may add (ModelConfig.robot_follow_gate, robot_follow_gate_inputs): they keep their own
+# initialisation, which leaves the gate where it was (gate_head nearly closed, gate_mlp's output layer zero).
+ADDED = ("gate_head.", "gate_mlp.")
 
 
 @torch.no_grad()
