@@ -30,3 +30,9 @@ def test_sigma_metres_is_the_residual_scale_times_exp_half_log_variance():
     got = sigma_metres(np.array([[0.0, 2 * np.log(2.0)]], dtype=np.float32))
     np.testing.assert_allclose(got, [[scale, 2 * scale]], rtol=1e-6)
     assert got.dtype == np.float64 and got.shape == (1, 2)
+
+
+def test_sigma_metres_clamps_to_the_range_training_sees():
+    cfg = LossConfig()
+    got = sigma_metres(np.array([40.0, -40.0]))  # an untrained head's extremes
+    np.testing.assert_allclose(got, cfg.residual_scale * np.exp(0.5 * np.array([cfg.log_var_max, cfg.log_var_min])))

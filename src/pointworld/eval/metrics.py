@@ -27,10 +27,13 @@ SPLITS: tuple[str, ...] = ("all", "moved", "static")
 
 def sigma_metres(log_variance: np.ndarray) -> np.ndarray:
     """Predicted σ in metres, same shape as `log_variance` (the model's log-variance of residuals in units of
-    the loss's residual scale: σ = scale · e^{s/2})."""
+    the loss's residual scale: σ = scale · e^{s/2}). s is clamped to the loss's [log_var_min, log_var_max], the
+    only range training ever sees (outside it the loss is flat), so an untrained head reads at most ~55 cm."""
     from pointworld.config import LossConfig
 
-    return LossConfig().residual_scale * np.exp(0.5 * np.asarray(log_variance, dtype=np.float64))
+    cfg = LossConfig()
+    s = np.clip(np.asarray(log_variance, dtype=np.float64), cfg.log_var_min, cfg.log_var_max)
+    return cfg.residual_scale * np.exp(0.5 * s)
 
 
 def valid_point_steps(clip: FlowClip, cfg: EvalConfig) -> np.ndarray:
