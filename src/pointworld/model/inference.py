@@ -24,6 +24,7 @@ from pointworld.atomic import atomic_write_bytes, atomic_write_text
 from pointworld.config import ModelConfig
 from pointworld.config import config_from_dict as dataclass_from_dict
 from pointworld.data.collate import collate_clips
+from pointworld.model.allocator import keep_freed_memory
 from pointworld.model.pointworld import PointWorldModel
 from pointworld.model.precision import autocast, resolve_precision
 from pointworld.model.tensor_digest import (
@@ -111,6 +112,8 @@ class WorldModel:
         (bf16 where the device runs it natively); None keeps the older `bf16` flag's meaning (bf16 on CUDA
         only). max_batch: candidates per forward in predict()."""
         self.device = pick_device(device)
+        if self.device.type == "cpu":
+            keep_freed_memory()  # batched passes refault their large temporaries otherwise (model.allocator)
         self.model = model.to(self.device).eval()
         if precision is None:
             precision = "bf16" if bf16 and self.device.type == "cuda" else "fp32"
