@@ -1,9 +1,11 @@
 """Log-linear fits and the plot of the scaling study (recipes/scaling.sh): l2_moved vs data size and model size.
 
-    python recipes/scaling_fit.py --work WORK --sizes 16 32 ... --presets nano micro tiny --data-preset nano \
-        --model-clips 256 --steps 300 --png WORK/scaling.png
+    python recipes/scaling_fit.py --work WORK --sizes 32 64 ... --presets nano micro tiny --data-preset nano \
+        --model-clips 512 --steps 600 --png WORK/scaling.png [--markdown]
 
-Reads WORK/<preset>_<clips>.eval.json (`pointworld eval --json`). For each axis it fits
+Reads WORK/<preset>_<clips>.eval.json (`pointworld eval --json`, with the zero_motion baseline) and each
+point's budget (WORK/<run>/config.json, WORK/<run>.train.json, WORK/<run>.time.jsonl); a point trained for a
+number of steps other than --steps is refused (the study compares points at one budget). For each axis it fits
 l2_moved = a + b log10(x) by least squares (x = training clips, or parameters) and prints JSON with the
 points, the slope b (metres per 10x; b log10 2 per doubling), the intercept and R^2; the PNG draws the
 points and the fitted lines on a log x-axis, as the paper's scaling figure does.
@@ -32,11 +34,48 @@ def log_linear_fit(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
     return {"slope": float(b), "intercept": float(a), "r2": float(r2), "slope_per_doubling": float(b * np.log10(2))}
 
 
+def _budget(work: Path, name: str) -> dict:
+    """What one point cost: steps and batch from the run's config.json, trainer seconds from <run>.train.json,
+    wall and CPU (user + sys) seconds summed over the <run>.time.jsonl lines (one per training invocation)."""
+    cfg = json.loads((work / name / "config.json").read_text())["train_config"]
+    train = json.loads((work / f"{name}.train.json").read_text())
+    out = {"steps": int(train["steps"]), "batch_size": int(cfg["batch_size"]), "lr": cfg.get("lr"),
+           "trainer_s": float(train["elapsed_s"])}  # fmt: skip
+    times = work / f"{name}.time.jsonl"
+    if times.exists():
+        rows = [json.loads(line) for line in times.read_text().splitlines() if line.strip()]
+        out["wall_s"] = sum(r["wall_s"] for r in rows)
+        out["cpu_s"] = sum(r["user_s"] + r["sys_s"] for r in rows)
+    return out
+
+
 def _point(work: Path, preset: str, clips: int) -> dict:
-    result = json.loads((work / f"{preset}_{clips}.eval.json").read_text())
-    ratio = (result.get("l2_moved_vs_zero_motion") or {}).get("ratio")
-    return {"preset": preset, "clips": clips, "l2_moved": result["l2_moved"], "ratio_to_zero_motion": ratio,
-            "num_clips": result["num_clips"]}
+    name = f"{preset}_{clips}"
+    result = json.loads((work / f"{name}.eval.json").read_text())
+    vs_zero = result.get("l2_moved_vs_zero_motion") or {}
+    zero = (result.get("baselines") or {}).get("zero_motion") or {}
+    return {"preset": preset, "clips": clips, "l2_moved": result["l2_moved"], "l2_static": result["l2_static"],
+            "ratio_to_zero_motion": vs_zero.get("ratio"), "ratio_ci": vs_zero.get("ci"),
+            "zero_motion_l2_moved": zero.get("l2_moved"), "num_clips": result["num_clips"],
+            "budget": _budget(work, name)}  # fmt: skip
+
+
+def markdown_table(out: dict) -> str:
+    """The points of both axes as one markdown table (l2 in mm, times in s)."""
+    rows = ["| axis | preset | params | train clips | steps x batch | l2_moved (mm) | / zero_motion [95 % CI] "
+            "| l2_static (mm) | trainer s | CPU s |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for axis in ("data", "model"):
+        for q in out[axis]["points"]:
+            b, ci = q["budget"], q["ratio_ci"] or [float("nan")] * 2
+            rows.append(f"| {axis} | {q['preset']} | {q['parameters'] / 1e6:.2f} M | {q['clips']} "
+                        f"| {b['steps']} x {b['batch_size']} | {1000 * q['l2_moved']:.2f} "
+                        f"| {q['ratio_to_zero_motion']:.3f} [{ci[0]:.3f}, {ci[1]:.3f}] | {1000 * q['l2_static']:.2f} "
+                        f"| {b['trainer_s']:.0f} | {b.get('cpu_s', float('nan')):.0f} |")
+    for axis, label in (("data", "log10 clips"), ("model", "log10 parameters")):
+        f = out[axis]["fit"]
+        rows.append(f"\n{axis}: l2_moved = {1000 * f['intercept']:.2f} mm {1000 * f['slope']:+.2f} mm x {label}, "
+                    f"R^2 {f['r2']:.3f} ({1000 * f['slope_per_doubling']:+.2f} mm per doubling)")
+    return "\n".join(rows)
 
 
 def _parameters(preset: str) -> int:
@@ -58,6 +97,9 @@ def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
         y = 1000 * np.array([p["l2_moved"] for p in block["points"]])
         fit = block["fit"]
         grid = np.geomspace(x.min(), x.max(), 50)
+        zero = [p["zero_motion_l2_moved"] for p in block["points"] if p.get("zero_motion_l2_moved") is not None]
+        if zero:  # the same held-out clips for every point, so one zero_motion level
+            ax.axhline(1000 * zero[0], color="0.5", lw=1, ls=":", label=f"zero_motion {1000 * zero[0]:.1f} mm")
         ax.plot(x, y, "o", color="tab:blue")
         ax.plot(grid, 1000 * (fit["intercept"] + fit["slope"] * np.log10(grid)), "--", color="tab:orange",
                 label=f"slope {1000 * fit['slope']:.2f} mm / 10x, R² {fit['r2']:.2f}")
@@ -83,9 +125,17 @@ def main(argv: list[str]) -> int:
     p.add_argument("--model-clips", type=int, required=True)
     p.add_argument("--steps", type=int, required=True, help="the step budget of every point (recorded)")
     p.add_argument("--png", type=Path)
+    p.add_argument("--markdown", action="store_true", help="print a markdown table of the points instead of JSON")
     args = p.parse_args(argv)
-    data_points = [dict(_point(args.work, args.data_preset, n), x=n) for n in args.sizes]
-    model_points = [dict(_point(args.work, m, args.model_clips), x=_parameters(m)) for m in args.presets]
+    params = {m: _parameters(m) for m in {args.data_preset, *args.presets}}
+    data_points = [dict(_point(args.work, args.data_preset, n), x=n, parameters=params[args.data_preset])
+                   for n in args.sizes]
+    model_points = [dict(_point(args.work, m, args.model_clips), x=params[m], parameters=params[m])
+                    for m in args.presets]
+    for q in data_points + model_points:
+        if q["budget"]["steps"] != args.steps:
+            raise ValueError(f"--steps: run {q['preset']}_{q['clips']} trained {q['budget']['steps']} steps, not "
+                             f"{args.steps}; finish it (rerun recipes/scaling.sh with STEPS={args.steps})")
     out = {"steps": args.steps, "fit_form": "l2_moved [m] = intercept + slope * log10(x)",
            "data": {"preset": args.data_preset, "points": data_points},
            "model": {"clips": args.model_clips, "points": model_points}}  # fmt: skip
@@ -94,7 +144,7 @@ def main(argv: list[str]) -> int:
     if args.png is not None:
         _plot(out["data"], out["model"], args.png, args.steps)
         out["png"] = str(args.png)
-    print(json.dumps(out, indent=1))
+    print(markdown_table(out) if args.markdown else json.dumps(out, indent=1))
     return 0
 
 
