@@ -123,3 +123,24 @@ def test_codes_of_small_coordinates_equal_the_full_depth_algorithm():
             ser._used_bits = orig
         assert torch.equal(fast, full)
         assert torch.equal(ser.z_order_encode(grid, 16), full_z)
+
+
+def test_serialize_of_shared_voxels_equals_a_stable_sort_of_point_codes():
+    # serialize() encodes and sorts occupied voxels, then lays out each voxel's points in tie-key order; the
+    # reference is the direct definition: stable sort of the point codes over the tie-key order.
+    gen = torch.Generator().manual_seed(3)
+    n = 3000
+    g = torch.randint(0, 6, (n, 3), generator=gen)  # ~14 points per voxel
+    batch = torch.randint(0, 3, (n,), generator=gen)
+    kind = torch.randint(0, 4, (n,), generator=gen)
+    within = torch.rand(n, generator=gen, dtype=torch.float64)
+    orders = ("z", "z-trans", "hilbert", "hilbert-trans")
+    codes, order, inverse = serialize(g, batch, orders, depth=16, tie_keys=(kind, within))
+    base = torch.arange(n)
+    for key in (within, kind):
+        base = base[torch.sort(key[base], stable=True).indices]
+    for o, name in enumerate(orders):
+        code = encode(g, name, 16) | (batch << 48)
+        assert torch.equal(codes[o], code)
+        assert torch.equal(order[o], base[torch.sort(code[base], stable=True).indices])
+        assert torch.equal(order[o][inverse[o]], torch.arange(n))

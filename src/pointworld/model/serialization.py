@@ -170,16 +170,41 @@ def serialize(
     if batch.numel() and int(batch.max()) >= max_batch:
         raise ValueError(f"batch: at most {max_batch} clips fit with serialization depth {depth}")
     n = grid.shape[0]
-    # Tie-break permutation shared by all orders: stable sorts from the least significant key up.
-    base = torch.arange(n, device=grid.device)
-    for key in reversed(tie_keys):
-        base = base[torch.sort(key[base], stable=True).indices]
-    codes, perms = [], []
-    for name in orders:
-        code = encode(grid, name, depth) | (batch.long() << (3 * depth))
-        codes.append(code)
-        perms.append(base[torch.sort(code[base], stable=True).indices])
-    code_t, order_t = torch.stack(codes), torch.stack(perms)
+    device = grid.device
+    batch = batch.long()
+    # Codes are a function of the (clip, voxel) only, and distinct voxels of a clip have distinct codes (both
+    # curves are bijections): so encode and sort the occupied voxels, not the points (batched planning clouds
+    # hold ~2.6 points per voxel: robot points of all steps), and lay each voxel's points out in tie-key order.
+    # The result equals a stable sort of the point codes over the tie-key order.
+    _check_coords(grid, depth)
+    g = grid.long()
+    key = (batch << (3 * depth)) | (g[:, 0] << (2 * depth)) | (g[:, 1] << depth) | g[:, 2]
+    _, voxel = torch.unique(key, sorted=True, return_inverse=True)  # (N,) voxel of each point
+    num_voxels = int(voxel.max()) + 1 if n else 0
+    if num_voxels == n:  # one point per voxel: no ties, the tie keys change nothing
+        codes = [encode(grid, name, depth) | (batch << (3 * depth)) for name in orders]
+        code_t = torch.stack(codes)
+        order_t = torch.sort(code_t, dim=1).indices  # codes are unique per point
+    else:
+        rep = torch.empty(num_voxels, dtype=torch.int64, device=device)
+        rep.scatter_(0, voxel, torch.arange(n, device=device))  # one point of each voxel
+        voxel_grid, voxel_batch = grid[rep], batch[rep]  # (V, 3), (V,)
+        # points grouped by voxel (voxels ascending), each voxel's points in tie-key order
+        by_voxel = torch.arange(n, device=device)
+        for tie in (*reversed(tie_keys), voxel):
+            by_voxel = by_voxel[torch.sort(tie[by_voxel], stable=True).indices]
+        count = torch.bincount(voxel, minlength=num_voxels)  # (V,)
+        start = torch.cumsum(count, 0) - count  # (V,) each voxel's first slot in by_voxel
+        codes, perms = [], []
+        for name in orders:
+            voxel_code = encode(voxel_grid, name, depth) | (voxel_batch << (3 * depth))  # (V,)
+            codes.append(voxel_code[voxel])
+            ranked = torch.sort(voxel_code).indices  # (V,) voxels in curve order (codes unique per voxel)
+            c = count[ranked]
+            # slot p of the output is point (p - first output slot of its voxel) of that voxel's run in by_voxel
+            shift = torch.repeat_interleave(start[ranked] - (torch.cumsum(c, 0) - c), c)  # (N,)
+            perms.append(by_voxel[shift + torch.arange(n, device=device)])
+        code_t, order_t = torch.stack(codes), torch.stack(perms)
     inverse_t = torch.empty_like(order_t)
     inverse_t.scatter_(1, order_t, _arange_like(order_t))
     return code_t, order_t, inverse_t
