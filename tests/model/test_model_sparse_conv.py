@@ -129,3 +129,22 @@ def test_bf16_autocast_conv_is_close_to_float32_and_keeps_float32_output():
     assert out.dtype == torch.float32
     rel = (out - ref).norm() / ref.norm()
     assert 1e-5 < rel < 2e-2  # bf16 GEMMs really ran (not bit-equal), and stay close
+
+
+def test_dense_table_and_binary_search_kernel_maps_are_identical(monkeypatch):
+    import pointworld.model.sparse_conv as sc
+
+    gen = torch.Generator().manual_seed(5)
+    grid = torch.cat([torch.randint(0, 12, (900, 3), generator=gen), torch.randint(0, 30, (300, 3), generator=gen)])
+    batch = torch.randint(0, 4, (1200,), generator=gen)  # shared voxels, clips of different extents
+    for g, b in (
+        (grid, batch),
+        (torch.unique(grid, dim=0), torch.zeros(len(torch.unique(grid, dim=0)), dtype=torch.long)),
+    ):
+        dense = sc.build_neighbours(g, b)
+        monkeypatch.setattr(sc, "DENSE_CELLS_PER_POINT", 0)
+        search = sc.build_neighbours(g, b)
+        monkeypatch.undo()
+        assert dense.bounds == search.bounds and dense.src.numel() > 0
+        for name in ("point_voxel", "voxel_count", "src", "dst"):
+            assert torch.equal(getattr(dense, name), getattr(search, name)), name

@@ -91,7 +91,8 @@ class VoxelNeighbours:
             r = self.num_rows
             table = torch.full((r, 27), r, dtype=torch.int64, device=self.src.device)
             sizes = torch.tensor([self.bounds[k + 1] - self.bounds[k] for k in range(27)], device=self.src.device)
-            table[self.dst, torch.repeat_interleave(torch.arange(27, device=self.src.device), sizes)] = self.src
+            column = torch.repeat_interleave(torch.arange(27, device=self.src.device), sizes)
+            table.view(-1).index_copy_(0, self.dst * 27 + column, self.src)  # 1D: ~2x a 2D index_put on CPU
             if self.one_point_per_voxel:
                 table[:, CENTRE] = torch.arange(r, device=self.src.device)
             self._table = table
@@ -118,16 +119,9 @@ def build_neighbours(grid: torch.Tensor, batch: torch.Tensor) -> VoxelNeighbours
     unique_keys, point_voxel = torch.unique(keys, sorted=True, return_inverse=True)
     m = unique_keys.numel()
     count = torch.bincount(point_voxel, minlength=m).to(torch.float32)
-    # A neighbour's key is the voxel's key plus a per-offset constant (the coordinate fields never
-    # carry: coordinates stay inside [0, 2^18 - 2)), and offset -k's pairs are offset k's pairs swapped,
-    # so only the 13 offsets before the centre are searched.
+    # offset -k's pairs are offset k's pairs swapped, so only the 13 offsets before the centre are looked up
     found: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-    for k in range(CENTRE):
-        dx, dy, dz = OFFSETS[k].tolist()
-        query = unique_keys + ((dx << (2 * _AXIS_BITS)) + (dy << _AXIS_BITS) + dz)
-        pos = torch.searchsorted(unique_keys, query).clamp_max(m - 1)
-        dst = torch.nonzero(unique_keys[pos] == query).flatten()
-        src = pos[dst]
+    for k, (dst, src) in enumerate(_half_neighbours(grid.long(), batch.long(), point_voxel, unique_keys)):
         found[k] = (dst, src)
         found[26 - k] = (src, dst)  # OFFSETS[26 - k] == -OFFSETS[k]
     empty = point_voxel.new_zeros(0)
@@ -141,6 +135,50 @@ def build_neighbours(grid: torch.Tensor, batch: torch.Tensor) -> VoxelNeighbours
         voxel_point[point_voxel] = torch.arange(m, device=point_voxel.device)
         dst, src = voxel_point[dst], voxel_point[src]
     return VoxelNeighbours(point_voxel=point_voxel, voxel_count=count[:, None], src=src, dst=dst, bounds=bounds)
+
+
+DENSE_CELLS_PER_POINT = 16
+"""The kernel map looks neighbours up in a dense per-clip voxel table when its bounding boxes hold at most this
+many cells per point (a scene crop at 1.5 cm holds ~2-8), else by binary search in the sorted voxel keys."""
+
+
+def _half_neighbours(grid: torch.Tensor, batch: torch.Tensor, point_voxel: torch.Tensor,
+                     unique_keys: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:  # fmt: skip
+    """For offsets k = 0..12: (dst, src) voxel indices (dst ascending) with voxel src = voxel dst + OFFSETS[k].
+
+    grid (N, 3), batch (N,), point_voxel (N,) into the sorted unique_keys (M,). Two equal-result lookups: a dense
+    table of every clip's padded bounding box (one gather per offset; used where it is small) or searchsorted."""
+    m = unique_keys.numel()
+    out = []
+    if m:
+        extent = grid.max(0).values + 3  # (3,) cells per axis, one of padding on each side (coords >= 0)
+        cells = int(batch.max()) + 1
+        for e in extent.tolist():
+            cells *= e
+        if cells <= DENSE_CELLS_PER_POINT * grid.shape[0]:
+            ey, ez = int(extent[1]), int(extent[2])
+            rep = torch.empty(m, dtype=torch.int64, device=grid.device).scatter_(
+                0, point_voxel, torch.arange(grid.shape[0], device=grid.device)
+            )  # one point of each voxel
+            g = grid[rep] + 1
+            cell = ((batch[rep] * int(extent[0]) + g[:, 0]) * ey + g[:, 1]) * ez + g[:, 2]  # (M,)
+            table = torch.full((cells,), -1, dtype=torch.int64, device=grid.device)
+            table[cell] = torch.arange(m, device=grid.device)
+            for k in range(CENTRE):
+                dx, dy, dz = OFFSETS[k].tolist()
+                hit = table[cell + ((dx * ey + dy) * ez + dz)]  # (M,) neighbour voxel or -1
+                dst = torch.nonzero(hit >= 0).flatten()
+                out.append((dst, hit[dst]))
+            return out
+    # A neighbour's key is the voxel's key plus a per-offset constant (the coordinate fields never carry:
+    # coordinates stay inside [0, 2^18 - 2)).
+    for k in range(CENTRE):
+        dx, dy, dz = OFFSETS[k].tolist()
+        query = unique_keys + ((dx << (2 * _AXIS_BITS)) + (dy << _AXIS_BITS) + dz)
+        pos = torch.searchsorted(unique_keys, query).clamp_max(max(m - 1, 0))
+        dst = torch.nonzero(unique_keys[pos] == query).flatten() if m else pos
+        out.append((dst, pos[dst]))
+    return out
 
 
 def _compute_dtype(x: torch.Tensor) -> torch.dtype:
