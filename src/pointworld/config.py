@@ -84,6 +84,11 @@ class LossConfig:
     the nearest robot point's motion the ground truth follows (train.loss.gate_loss). 0 = off (the paper's loss)."""
     gate_min_motion: float = 0.005
     """Gate loss: only point-steps whose nearest robot point moved at least this far (metres) are supervised."""
+    motion_weight: float = 0.0
+    """Weight of the auxiliary motion-gate loss (ModelConfig.motion_gate): class-balanced BCE of the gate against
+    'has moved more than motion_threshold by this step' (train.loss.motion_gate_loss). 0 = off."""
+    motion_threshold: float = 0.001
+    """Motion-gate loss: a point-step counts as moving when its ground-truth displacement exceeds this, metres."""
 
 
 @dataclass(frozen=True)
@@ -248,6 +253,10 @@ class ModelConfig:
     """With robot_follow_gate: the gate's logit also gets a small MLP of the point's raw normalised scene
     features (distances to the robot at every step, gripper openness, the follow motion), so whether and when a
     point is carried need not pass through the backbone first. False = the gate reads backbone features only."""
+    motion_gate: bool = False
+    """Multiply the head's displacement by a per-point, per-step gate m = sigmoid(logit) read like the follow gate
+    (backbone features + raw-feature MLP), trained by an auxiliary BCE on whether the point has moved yet
+    (LossConfig.motion_weight): still points, and moving ones before their motion starts, get exactly zero."""
 
 
 def _stages(depths, channels, heads, patch=256):

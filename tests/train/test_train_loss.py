@@ -146,7 +146,7 @@ def test_gate_loss_equals_hand_computed_value(rng):
     follow = torch.tensor([[[0.03, 0, 0], [0.0, 0.02, 0]]])  # (H, N, 3)
     logit = torch.tensor([[0.4, -1.0]])
     pred, s = batch.future_positions.clone(), torch.zeros(1, 2)
-    loss, parts = pointworld_loss(pred, s, batch, cfg, gate_aux=(logit, follow))
+    loss, parts = pointworld_loss(pred, s, batch, cfg, gate_aux={"follow_logit": logit, "follow": follow})
     m = [_sigmoid(100 * (0.03 - 0.01)), _sigmoid(100 * (0.0 - 0.01))]
     w = [mi / sum(m) for mi in m]
     # targets: share of the robot's motion followed, 1 and 0; BCE with logits
@@ -168,7 +168,37 @@ def test_gate_loss_skips_still_robot_points_and_clamps_the_share(rng):
     assert target[0, 0].item() == pytest.approx(1.0)
     assert eligible.tolist() == [[True, False]]
     logit = torch.tensor([[0.0, 3.0]], requires_grad=True)
-    _, parts = pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, cfg, gate_aux=(logit, follow))
+    aux = {"follow_logit": logit, "follow": follow}
+    _, parts = pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, cfg, gate_aux=aux)
     assert parts["gate"] == pytest.approx(math.log(2.0), rel=1e-5)  # only point 0: BCE(σ(0), 1)
     with pytest.raises(ValueError, match="gate"):
         pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, cfg)
+
+
+def test_motion_gate_loss_balances_moving_and_still_point_steps(rng):
+    from pointworld.train.loss import motion_gate_loss
+
+    cfg = LossConfig(motion_weight=2.0, motion_threshold=0.001)
+    # one clip, 3 points, 1 step: point 0 moves 3 mm, points 1 and 2 move 0.5 mm and 0 (still)
+    clip = random_flow_clip(rng, num_points=3, num_robot=4, horizon=1, domain="sim")
+    points = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], np.float32)
+    future = points + np.array([[0.003, 0, 0], [0, 0.0005, 0], [0, 0, 0]], np.float32)
+    clip = dataclasses.replace(clip, scene=dataclasses.replace(clip.scene, points=points, depth_valid=np.ones(3, bool)),
+                               future_positions=future[None], visibility=np.ones((1, 3), bool))
+    batch = collate_clips([clip])
+    logit = torch.tensor([[1.0, 0.5, -2.0]])
+    got = motion_gate_loss(logit, batch, cfg)
+    # movers get half the weight, the two still point-steps a quarter each
+    bce = [-math.log(_sigmoid(1.0)), -math.log(1 - _sigmoid(0.5)), -math.log(1 - _sigmoid(-2.0))]
+    expected = 0.5 * bce[0] + 0.25 * bce[1] + 0.25 * bce[2]
+    assert got.item() == pytest.approx(expected, rel=1e-5)
+    loss, parts = pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 3), batch, cfg,
+                                  gate_aux={"motion_logit": logit})
+    assert parts["motion"] == pytest.approx(expected, rel=1e-5)
+    assert loss.item() == pytest.approx(2.0 * expected, rel=1e-5)
+    # a clip with only still points puts all its weight on them
+    still = dataclasses.replace(clip, future_positions=points[None].copy())
+    only = motion_gate_loss(logit, collate_clips([still]), cfg)
+    assert only.item() == pytest.approx(np.mean([-math.log(1 - _sigmoid(v)) for v in (1.0, 0.5, -2.0)]), rel=1e-5)
+    with pytest.raises(ValueError, match="motion"):
+        pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 3), batch, cfg)

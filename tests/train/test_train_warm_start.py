@@ -100,7 +100,30 @@ def test_gate_inputs_warm_start_keeps_the_gate_and_the_mlp_reads_raw_features(rn
     torch.testing.assert_close(opened, base_open, atol=1e-5, rtol=0)
     new.train()
     new(batch)
-    logit, follow_aux = new.gate_aux  # what the training loss reads
+    logit, follow_aux = new.gate_aux["follow_logit"], new.gate_aux["follow"]  # what the training loss reads
     assert logit.shape == (3, 60) and follow_aux.shape == (3, 60, 3)
     with pytest.raises(ValueError, match="robot_follow_gate"):
         PointWorldModel(dataclasses.replace(cfg, robot_follow_gate=False, robot_follow_gate_inputs=True))
+
+
+def test_motion_gate_warm_starts_open_and_closed_zeroes_the_head(rng, tmp_path):
+    cfg = fast_config(horizon=3, robot_follow_features=True, robot_follow_gate=True)
+    torch.manual_seed(0)
+    old = PointWorldModel(cfg).eval()
+    path = tmp_path / "old.safetensors"
+    save_checkpoint(path, old.state_dict(), None, {"step": 1, "model": model_spec("pointworld", cfg)})
+    new = PointWorldModel(dataclasses.replace(cfg, motion_gate=True)).eval()
+    added = warm_start(new, path)["added"]
+    modules = ("motion_head", "motion_mlp.0", "motion_mlp.2")
+    assert added == sorted(f"{m}.{p}" for m in modules for p in ("bias", "weight"))
+    batch = collate_clips([random_flow_clip(rng, num_points=60, horizon=3)])
+    follow = robot_follow_displacements(batch).view(-1, 3, 3).permute(1, 0, 2)
+    with torch.no_grad():
+        base, start = old(batch)[0], new(batch)[0]
+        gated_follow = torch.sigmoid(torch.tensor(-6.0)) * follow
+        head = base - batch.scene_points[None] - gated_follow  # the head's own displacement
+        open_share = torch.sigmoid(torch.tensor(6.0))
+        torch.testing.assert_close(start - batch.scene_points[None] - gated_follow, open_share * head)
+        new.motion_head.bias.fill_(-50.0)  # closed: only the (gated) follow motion remains
+        closed = new(batch)[0]
+    torch.testing.assert_close(closed - batch.scene_points[None], gated_follow, atol=1e-6, rtol=0)

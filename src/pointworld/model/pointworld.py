@@ -94,6 +94,15 @@ def validate_batch(batch: PackedBatch, horizon: int) -> None:
             raise ValueError(f"{name}: contains NaN or inf values")
 
 
+def _gate_logit(head: nn.Module, mlp: nn.Module | None, feat: torch.Tensor, scene_feat: torch.Tensor,
+                dtype: torch.dtype) -> torch.Tensor:
+    """(H, N) gate logits: GATE_GAIN x (head(backbone features) [+ mlp(normalised raw scene features)])."""
+    logit = head(feat).to(dtype)  # (N, H)
+    if mlp is not None:
+        logit = logit + mlp(scene_feat).to(dtype)
+    return GATE_GAIN * logit.T
+
+
 class PointWorldModel(nn.Module):
     """forward(batch: PackedBatch) -> positions (H, sum N, 3), log_variance (H, sum N)."""
 
@@ -139,8 +148,19 @@ class PointWorldModel(nn.Module):
             self.gate_mlp = nn.Sequential(nn.Linear(ds, width), nn.GELU(), nn.Linear(width, cfg.horizon))
             nn.init.zeros_(self.gate_mlp[2].weight)
             nn.init.zeros_(self.gate_mlp[2].bias)
-        # (gate logits (H, N), follow motion (H, N, 3)) of the last training forward, for train.loss.gate_loss
-        self.gate_aux: tuple[torch.Tensor, torch.Tensor] | None = None
+        if cfg.motion_gate:
+            # m = sigmoid(logit) multiplies the head's displacement; a bias of +6 starts it open (99.75 %), so a
+            # warm-started model begins within 0.25 % of its old output. Logits as the follow gate's.
+            self.motion_head = nn.Linear(c, cfg.horizon)
+            nn.init.zeros_(self.motion_head.weight)
+            nn.init.constant_(self.motion_head.bias, -GATE_INIT_BIAS / GATE_GAIN)
+            self.motion_mlp = nn.Sequential(nn.Linear(ds, GATE_MLP_HIDDEN), nn.GELU(),
+                                            nn.Linear(GATE_MLP_HIDDEN, cfg.horizon))  # fmt: skip
+            nn.init.zeros_(self.motion_mlp[2].weight)
+            nn.init.zeros_(self.motion_mlp[2].bias)
+        # of the last training forward, for the auxiliary losses (train.loss): 'follow_logit' (H, N) and 'follow'
+        # (H, N, 3) with robot_follow_gate, 'motion_logit' (H, N) with motion_gate
+        self.gate_aux: dict[str, torch.Tensor] | None = None
 
     # ------------------------------------------------------------------------------------------
     def embed_scene(self, scene_feat: torch.Tensor, image_feat: torch.Tensor | None) -> torch.Tensor:
@@ -178,14 +198,16 @@ class PointWorldModel(nn.Module):
         feat = self.backbone(tokens, level)[:n]  # scene points only
         out = self.head(feat).to(batch.scene_points.dtype).view(n, H, 4)  # float32 outputs (and loss) under autocast
         displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
+        aux = {}
+        if cfg.motion_gate:  # whether (and from which step) a point moves at all: still points get exactly zero
+            aux["motion_logit"] = _gate_logit(self.motion_head, self.motion_mlp, feat, scene_feat, displacement.dtype)
+            displacement = torch.sigmoid(aux["motion_logit"])[..., None] * displacement
         if cfg.robot_follow_gate:  # a learned gripper_follow: carried points copy their robot point's motion
-            logit = self.gate_head(feat).to(displacement.dtype)  # (N, H)
-            if cfg.robot_follow_gate_inputs:
-                logit = logit + self.gate_mlp(scene_feat).to(displacement.dtype)
-            logit = GATE_GAIN * logit.T  # (H, N)
-            follow = follow.view(n, H, 3).permute(1, 0, 2)  # (H, N, 3)
-            displacement = displacement + torch.sigmoid(logit)[..., None] * follow
-            self.gate_aux = (logit, follow) if self.training else None
+            mlp = self.gate_mlp if cfg.robot_follow_gate_inputs else None
+            aux["follow_logit"] = _gate_logit(self.gate_head, mlp, feat, scene_feat, displacement.dtype)
+            aux["follow"] = follow.view(n, H, 3).permute(1, 0, 2)  # (H, N, 3)
+            displacement = displacement + torch.sigmoid(aux["follow_logit"])[..., None] * aux["follow"]
+        self.gate_aux = aux if self.training and aux else None
         log_variance = out[..., 3].T.contiguous()  # (H, N)
         return batch.scene_points[None] + displacement, log_variance
 

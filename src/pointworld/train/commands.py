@@ -80,6 +80,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gate-loss-weight", type=float, default=LossConfig().gate_weight,
                    help="weight of the auxiliary gate loss (BCE against the share of the robot's motion the "
                         "ground truth follows; needs --robot-follow-gate); 0 = off")
+    p.add_argument("--motion-gate", action="store_true",
+                   help="PointWorld: multiply the head's displacement by a learned 'has it moved yet' gate")
+    p.add_argument("--motion-loss-weight", type=float, default=LossConfig().motion_weight,
+                   help="weight of the motion gate's auxiliary BCE (needs --motion-gate); 0 = off")
     p.add_argument("--init-from", default=None,
                    help="warm start a fresh run from this checkpoint (file or run folder); see train.warm_start")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
@@ -130,6 +134,10 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         raise ValueError(f"--gate-loss-weight: must be non-negative, got {args.gate_loss_weight}")
     if args.gate_loss_weight > 0 and not args.robot_follow_gate:
         raise ValueError("--gate-loss-weight: the gate loss needs --robot-follow-gate")
+    if not args.motion_loss_weight >= 0:
+        raise ValueError(f"--motion-loss-weight: must be non-negative, got {args.motion_loss_weight}")
+    if args.motion_loss_weight > 0 and not args.motion_gate:
+        raise ValueError("--motion-loss-weight: the motion loss needs --motion-gate")
     if args.robot_follow_gate_inputs and not args.robot_follow_gate:
         raise ValueError("--robot-follow-gate-inputs: feeds the gate, so it needs --robot-follow-gate")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
@@ -144,7 +152,7 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
         displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
         max_scene_points=args.max_scene_points, init_from=args.init_from,
-        loss=LossConfig(gate_weight=args.gate_loss_weight),
+        loss=LossConfig(gate_weight=args.gate_loss_weight, motion_weight=args.motion_loss_weight),
     )
 
 
@@ -178,15 +186,17 @@ def run_train(args: argparse.Namespace) -> int:
             raise ValueError("--gbnd-hidden/--gbnd-rounds: must be at least 1")
         model_cfg = GBNDConfig(hidden=args.gbnd_hidden, rounds=args.gbnd_rounds,
                                horizon=horizon if cfg.rollout == "chunked" else 1)
-    if args.robot_follow_features or args.robot_follow_gate:
+    if args.robot_follow_features or args.robot_follow_gate or args.motion_gate:
         if cfg.model != "pointworld":
-            raise ValueError("--robot-follow-features/--robot-follow-gate: only the pointworld model takes them")
+            raise ValueError("--robot-follow-features/--robot-follow-gate/--motion-gate: only the pointworld model "
+                             "takes them")
         from pointworld.model.registry import default_model_config
 
         base = default_model_config("pointworld", cfg.preset, horizon if cfg.rollout == "chunked" else 1)
         model_cfg = dataclasses.replace(base, robot_follow_features=args.robot_follow_features,
                                         robot_follow_gate=args.robot_follow_gate,
-                                        robot_follow_gate_inputs=args.robot_follow_gate_inputs)
+                                        robot_follow_gate_inputs=args.robot_follow_gate_inputs,
+                                        motion_gate=args.motion_gate)
     if args.init_from and not Path(args.init_from).exists():
         raise FileNotFoundError(f"--init-from: no such checkpoint file or run folder {args.init_from}")
     trainer = Trainer(cfg, args.out, sources, eval_clips=eval_clips, model_cfg=model_cfg, horizon=horizon,

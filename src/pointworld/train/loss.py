@@ -108,13 +108,35 @@ def gate_loss(logit: torch.Tensor, follow: torch.Tensor, batch: PackedBatch, cfg
     return (w * bce).sum() / batch.batch_size
 
 
+def motion_gate_loss(logit: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
+    """Auxiliary motion-gate loss: class-balanced BCE of σ(logit) against 'has moved by step k'.
+
+    logit: (H, sum N). Target: ‖P_k − x_0‖ > cfg.motion_threshold, over supervised point-steps. Per clip the
+    moving and the still point-steps each carry half the weight (all of it when the other class is empty), so the
+    few movers are not outvoted by the still majority: closing the gate on a mover costs its whole displacement.
+    Returns Σ_clips Σ w BCE / B.
+    """
+    mask = supervision_mask(batch, cfg).float()  # (H, sum N)
+    moving = ((batch.future_positions - batch.scene_points[None]).norm(dim=-1) > cfg.motion_threshold).float()
+    clip = batch.scene_batch_index()
+    weights = torch.zeros_like(mask)
+    for members in (moving * mask, (1 - moving) * mask):
+        count = torch.zeros(batch.batch_size, dtype=mask.dtype, device=mask.device).index_add_(0, clip, members.sum(0))
+        weights = weights + members / count[clip].clamp_min(1.0)  # members are 0 wherever count is
+    both = torch.zeros(batch.batch_size, dtype=mask.dtype, device=mask.device)
+    both = both.index_add_(0, clip, weights.sum(0))  # 2 where a clip has both classes, 1 where one, 0 where none
+    weights = weights / both[clip].clamp_min(1.0)
+    bce = F.binary_cross_entropy_with_logits(logit.float(), moving, reduction="none")
+    return (weights * bce).sum() / batch.batch_size
+
+
 def pointworld_loss(
     positions: torch.Tensor,
     log_variance: torch.Tensor,
     batch: PackedBatch,
     cfg: LossConfig,
     group: object | None = None,
-    gate_aux: tuple[torch.Tensor, torch.Tensor] | None = None,
+    gate_aux: dict[str, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The training loss of a batch.
 
@@ -122,9 +144,10 @@ def pointworld_loss(
     batch: PackedBatch with future_positions (H, sum N, 3) and visibility (H, sum N).
     Returns (scalar loss, parts) where parts holds floats: loss, huber (Σ w ρ, mean over clips),
     log_var (mean s over supervised real points, nan if none), sim_log_var (the constant used),
-    supervised (fraction of supervised point-steps), and gate (the gate loss) when it is on.
-    gate_aux: (gate logits (H, sum N), follow motion (H, sum N, 3)) of the forward (PointWorldModel.gate_aux);
-    with cfg.gate_weight > 0 the loss adds gate_weight x gate_loss.
+    supervised (fraction of supervised point-steps), and gate / motion (the auxiliary losses) when they are on.
+    gate_aux: the forward's gate outputs (PointWorldModel.gate_aux: 'follow_logit' (H, sum N), 'follow'
+    (H, sum N, 3), 'motion_logit' (H, sum N)); the loss adds cfg.gate_weight x gate_loss and cfg.motion_weight x
+    motion_gate_loss where those weights are positive.
     """
     gt = batch.future_positions
     if positions.shape != gt.shape:
@@ -146,13 +169,20 @@ def pointworld_loss(
     terms = weights * (rho * torch.exp(-s) + s)  # (H, sum N)
     loss = terms.sum() / batch.batch_size
 
-    gate = None
+    aux_parts = {}
+    aux = gate_aux or {}
     if cfg.gate_weight > 0:
-        if gate_aux is None:
+        if "follow_logit" not in aux:
             raise ValueError("loss.gate_weight: the model has no robot-follow gate output (train with "
                              "--robot-follow-gate, or set the gate loss weight to 0)")
-        gate = gate_loss(gate_aux[0], gate_aux[1], batch, cfg)
-        loss = loss + cfg.gate_weight * gate
+        aux_parts["gate"] = gate_loss(aux["follow_logit"], aux["follow"], batch, cfg)
+        loss = loss + cfg.gate_weight * aux_parts["gate"]
+    if cfg.motion_weight > 0:
+        if "motion_logit" not in aux:
+            raise ValueError("loss.motion_weight: the model has no motion gate (train with --motion-gate, or set "
+                             "the motion loss weight to 0)")
+        aux_parts["motion"] = motion_gate_loss(aux["motion_logit"], batch, cfg)
+        loss = loss + cfg.motion_weight * aux_parts["motion"]
 
     real_mask = mask & ~point_is_sim
     with torch.no_grad():
@@ -163,6 +193,5 @@ def pointworld_loss(
             "sim_log_var": float(s_sim),
             "supervised": float(mask.float().mean()),
         }
-        if gate is not None:
-            parts["gate"] = float(gate.detach())
+        parts.update({k: float(v.detach()) for k, v in aux_parts.items()})
     return loss, parts

@@ -62,7 +62,7 @@ RESUMABLE_CHANGES = frozenset(
      "normalization_clips", "precision"}
 )
 LOG_COLUMNS = ("step", "loss", "huber", "log_var", "sim_log_var", "supervised", "lr", "grad_norm", "clips_per_s",
-               "elapsed_s", "gate")
+               "elapsed_s", "gate", "motion")
 EVAL_COLUMNS = ("step", "l2", "l2_moved", "l2_static", "num_clips")
 
 

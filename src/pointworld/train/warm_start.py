@@ -17,9 +17,10 @@ from torch import nn
 
 # Parameters/buffers whose last (input-channel) dimension may be wider in the new model than in the checkpoint.
 WIDENED = ("scene_embed.weight", "scene_mean", "scene_std")
-# Modules the new model may add (ModelConfig.robot_follow_gate, robot_follow_gate_inputs): they keep their own
-# initialisation, which leaves the gate where it was (gate_head nearly closed, gate_mlp's output layer zero).
-ADDED = ("gate_head.", "gate_mlp.")
+# Modules the new model may add (ModelConfig.robot_follow_gate, robot_follow_gate_inputs, motion_gate): they keep
+# their own initialisation, which leaves the output where it was (gate_head nearly closed, motion_head nearly
+# open, the MLPs' output layers zero).
+ADDED = ("gate_head.", "gate_mlp.", "motion_head.", "motion_mlp.")
 
 
 @torch.no_grad()
