@@ -13,7 +13,7 @@
 # TRAIN (space-separated shard folders pooled in order, >= max(SIZES, MODEL_CLIPS) clips; default: seed 4
 # then seed 1, generated here), EVAL (held-out shard folder; default: 64 clips of seed 21 generated here, a
 # seed no other recipe uses), EVAL_CLIPS (64), FIT (1; 0 trains and evaluates the points named without fitting,
-# e.g. SIZES=32 PRESETS= FIT=0 for one point).
+# e.g. SIZES=32 PRESETS= FIT=0 for one point: an empty SIZES or PRESETS trains nothing on that axis).
 # The pool's clip i is the same clip in every subset (recipes/subset_shards.py), so the data sizes nest.
 # Budget: every point trains STEPS AdamW steps of BATCH clips from scratch on one thread; the trainer time,
 # wall and CPU time of each are recorded (WORK/<run>.train.json, WORK/<run>.time.jsonl) and tabulated by
@@ -26,8 +26,8 @@ PW=.venv/bin/pointworld
 PY=.venv/bin/python
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONHASHSEED=0 OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} OMP_WAIT_POLICY=PASSIVE
 STEPS=${STEPS:-600}
-SIZES=${SIZES:-"32 64 128 256 512"}
-PRESETS=${PRESETS:-"nano micro tiny"}
+SIZES=${SIZES-"32 64 128 256 512"}  # set but empty: no point on that axis
+PRESETS=${PRESETS-"nano micro tiny"}
 DATA_PRESET=${DATA_PRESET:-nano}
 MODEL_CLIPS=${MODEL_CLIPS:-512}
 BATCH=${BATCH:-2}
