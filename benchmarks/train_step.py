@@ -1,0 +1,99 @@
+"""Training-step throughput of the shipped recipe's stage-2 command (recipes/train_tiny.sh, step 7b).
+
+    .venv/bin/python benchmarks/train_step.py --data /work/runs/data/train_s1 /work/runs/data/train_s4 \
+        --steps 22 --out /tmp/bench_train > train_step.json
+
+Runs `pointworld train --preset tiny --robot-follow-features --robot-follow-gate --init-from <shipped model>
+--batch-size 2 --lr 3e-4 --warmup-steps 20` (the stage-2 command; `--extra` appends more arguments, e.g.
+`--workers 1`) in this process and times every optimiser step, data loading and preprocessing included
+(Trainer._train_step: read + decode + build the clips, collate, forward, loss, backward, AdamW). The first
+`--skip` steps are left out (allocator and cache warm-up). Prints one JSON object: process CPU seconds and wall
+seconds per step, clips per CPU second and per wall second, and a 2048^3 float32 matmul timed in the same
+process (the unit that makes runs on a noisy shared machine comparable).
+
+It uses only the `pointworld train` CLI, so it also times an older checkout:
+PYTHONPATH=<old tree>/src python benchmarks/train_step.py ... (benchmarks/side_by_side.py does that in one run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import shutil
+import statistics
+import sys
+import time
+from pathlib import Path
+
+
+def matmul_seconds(n: int = 2048, repeats: int = 3) -> float:
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        a @ b
+        times.append(time.process_time() - t)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", nargs="+", required=True, help="training shard folders (the recipe: train_s1 train_s4)")
+    ap.add_argument("--init-from", default=None, help="warm start (default: the shipped tiny checkpoint)")
+    ap.add_argument("--out", required=True, help="scratch run folder (deleted first)")
+    ap.add_argument("--steps", type=int, default=22)
+    ap.add_argument("--skip", type=int, default=2, help="first steps not timed")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more `pointworld train` arguments")
+    args = ap.parse_args()
+    if args.steps <= args.skip:
+        raise SystemExit(f"--steps ({args.steps}) must exceed --skip ({args.skip})")
+    import torch
+
+    torch.set_num_threads(args.threads)
+    import pointworld
+    import pointworld.train.trainer as trainer
+    from pointworld.cli import main as cli
+
+    init = args.init_from or str(Path(pointworld.__file__).parent / "checkpoints" / "tiny")
+    shutil.rmtree(args.out, ignore_errors=True)
+    cpu, wall = [], []
+    step = trainer.Trainer._train_step
+
+    def timed(self):  # noqa: ANN001, ANN202
+        c, w = time.process_time(), time.perf_counter()
+        out = step(self)
+        cpu.append(time.process_time() - c)
+        wall.append(time.perf_counter() - w)
+        return out
+
+    trainer.Trainer._train_step = timed
+    argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate", "--init-from", init,
+            "--out", args.out, "--steps", str(args.steps), "--lr", "3e-4", "--warmup-steps", "20", "--data",
+            *args.data, "--batch-size", "2", "--checkpoint-every", "100000", "--log-every", "10", "--no-progress",
+            "--json", *args.extra]  # fmt: skip
+    with contextlib.redirect_stdout(io.StringIO()) as summary:
+        code = cli(argv)
+    if code:
+        raise SystemExit(f"pointworld train failed ({code})")
+    final_loss = json.loads(summary.getvalue().strip().splitlines()[-1])["final_loss"]
+    cpu, wall = cpu[args.skip :], wall[args.skip :]
+    mm = matmul_seconds()
+    clips = 2 * len(cpu)
+    json.dump({
+        "pointworld": str(Path(pointworld.__file__).parent), "steps_timed": len(cpu), "extra": args.extra,
+        "cpu_s_per_step": sum(cpu) / len(cpu), "wall_s_per_step": sum(wall) / len(wall),
+        "cpu_s_per_step_median": statistics.median(cpu), "clips_per_cpu_s": clips / sum(cpu),
+        "clips_per_wall_s": clips / sum(wall), "matmul_fp32_s": mm, "step_in_matmul_units": statistics.median(cpu) / mm,
+        "final_loss": final_loss, "torch_threads": torch.get_num_threads(),
+    }, sys.stdout)  # fmt: skip
+    sys.stdout.write("\n")
+
+
+if __name__ == "__main__":
+    main()
