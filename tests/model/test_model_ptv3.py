@@ -73,3 +73,16 @@ def test_drop_path_is_identity_in_eval_and_drops_whole_points_in_training():
     kept = ~dropped
     assert 0.2 < dropped.float().mean() < 0.3  # about the rate, whole rows at a time
     torch.testing.assert_close(y[kept], x[kept] / 0.75)  # survivors rescaled: the expectation is unchanged
+
+
+def test_pooled_parents_are_the_ranks_of_the_distinct_cells():
+    # pool_level reads the cell ranks off the level's first order; the definition is torch.unique's inverse
+    gen = torch.Generator().manual_seed(4)
+    grid = torch.randint(0, 20, (2000, 3), generator=gen)
+    batch = torch.randint(0, 3, (2000,), generator=gen)
+    fine = level_of(grid, batch, 3)
+    for stride in (2, 4):
+        coarse = pool_level(fine, stride)
+        shift = stride.bit_length() - 1
+        _, want = torch.unique(fine.codes[0] >> (3 * shift), sorted=True, return_inverse=True)
+        assert torch.equal(coarse.parent, want)

@@ -91,7 +91,13 @@ def pool_level(level: PointLevel, stride: int) -> PointLevel:
     if 1 << shift != stride:
         raise ValueError(f"stride: expected a power of 2, got {stride}")
     cell = level.codes[0] >> (3 * shift)  # clip bits move down with the code bits, staying on top
-    _, parent = torch.unique(cell, sorted=True, return_inverse=True)
+    # parent = rank of each point's cell among the distinct cells (torch.unique's inverse), read off the order
+    # that already sorts codes[0] (cells are monotone in the codes): no sort of the points
+    sorted_cell = cell[level.order[0]]
+    new_cell = torch.ones_like(sorted_cell, dtype=torch.bool)
+    new_cell[1:] = sorted_cell[1:] != sorted_cell[:-1]
+    parent = torch.empty_like(cell)
+    parent[level.order[0]] = torch.cumsum(new_cell, 0) - 1
     m = int(parent.max()) + 1 if parent.numel() else 0
     rep = torch.full((m,), level.num_points, dtype=torch.int64, device=cell.device)
     rep.scatter_reduce_(0, parent, torch.arange(level.num_points, device=cell.device), "amin")
