@@ -26,12 +26,37 @@ def log_linear_fit(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     if x.shape != y.shape or x.ndim != 1 or len(x) < 2 or (x <= 0).any():
         raise ValueError(f"x: need >= 2 positive values with one y each, got x {x.tolist()} y {y.tolist()}")
+    if len(np.unique(x)) < 2:
+        raise ValueError(f"x: need at least two different values to fit a slope, got {x.tolist()}")
     u = np.log10(x)
     b, a = np.polyfit(u, y, 1)
     residual = y - (a + b * u)
     total = ((y - y.mean()) ** 2).sum()
     r2 = 1.0 - (residual**2).sum() / total if total > 0 else float("nan")
     return {"slope": float(b), "intercept": float(a), "r2": float(r2), "slope_per_doubling": float(b * np.log10(2))}
+
+
+def slope_interval(per_clip: np.ndarray, x: np.ndarray, resamples: int = 2000, level: float = 0.95,
+                   seed: int = 0) -> dict[str, object]:
+    """Paired bootstrap of the fitted slope over the held-out clips.
+
+    per_clip: (points, clips) l2_moved of every point on the same clips (NaN = no moving point); x: (points,).
+    Each resample draws clips with replacement, the same clips for every point (the points share their
+    evaluation clips, so their errors are correlated and the slope is tighter than the points' own intervals
+    suggest), averages each point over them and refits. Returns {'ci': [low, high], 'level',
+    'share_negative' (fraction of resamples with a negative slope), 'num_clips'}.
+    """
+    per_clip = np.asarray(per_clip, dtype=np.float64)
+    keep = ~np.isnan(per_clip).any(axis=0)
+    y = per_clip[:, keep]  # (points, clips used)
+    draws = np.random.default_rng(seed).integers(0, y.shape[1], size=(resamples, y.shape[1]))
+    means = y[:, draws].mean(axis=2)  # (points, resamples)
+    u = np.log10(np.asarray(x, dtype=np.float64))
+    slopes = np.polyfit(u, means, 1)[0]  # one fit per resample column
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(slopes, [tail, 100 - tail])
+    return {"ci": [float(low), float(high)], "level": level, "share_negative": float((slopes < 0).mean()),
+            "num_clips": int(y.shape[1])}
 
 
 def _budget(work: Path, name: str) -> dict:
@@ -54,7 +79,10 @@ def _point(work: Path, preset: str, clips: int) -> dict:
     result = json.loads((work / f"{name}.eval.json").read_text())
     vs_zero = result.get("l2_moved_vs_zero_motion") or {}
     zero = (result.get("baselines") or {}).get("zero_motion") or {}
+    per_clip = [np.nan if v is None else v for v in result["l2_moved_per_clip"]]
     return {"preset": preset, "clips": clips, "l2_moved": result["l2_moved"], "l2_static": result["l2_static"],
+            "l2_moved_step1": result["l2_moved_per_step"][0], "clip_ids": result["clip_ids"],
+            "l2_moved_per_clip": per_clip,
             "ratio_to_zero_motion": vs_zero.get("ratio"), "ratio_ci": vs_zero.get("ci"),
             "zero_motion_l2_moved": zero.get("l2_moved"), "num_clips": result["num_clips"],
             "budget": _budget(work, name)}  # fmt: skip
@@ -63,18 +91,23 @@ def _point(work: Path, preset: str, clips: int) -> dict:
 def markdown_table(out: dict) -> str:
     """The points of both axes as one markdown table (l2 in mm, times in s)."""
     rows = ["| axis | preset | params | train clips | steps x batch | l2_moved (mm) | / zero_motion [95 % CI] "
-            "| l2_static (mm) | trainer s | CPU s |", "|---|---|---|---|---|---|---|---|---|---|"]
+            "| l2_static (mm) | step-1 l2_moved (mm) | trainer s | CPU s |", "|---" * 11 + "|"]
     for axis in ("data", "model"):
         for q in out[axis]["points"]:
             b, ci = q["budget"], q["ratio_ci"] or [float("nan")] * 2
             rows.append(f"| {axis} | {q['preset']} | {q['parameters'] / 1e6:.2f} M | {q['clips']} "
                         f"| {b['steps']} x {b['batch_size']} | {1000 * q['l2_moved']:.2f} "
                         f"| {q['ratio_to_zero_motion']:.3f} [{ci[0]:.3f}, {ci[1]:.3f}] | {1000 * q['l2_static']:.2f} "
+                        f"| {1000 * q['l2_moved_step1']:.2f} "
                         f"| {b['trainer_s']:.0f} | {b.get('cpu_s', float('nan')):.0f} |")
     for axis, label in (("data", "log10 clips"), ("model", "log10 parameters")):
-        f = out[axis]["fit"]
+        f, lf = out[axis]["fit"], out[axis]["last_vs_first"]
+        lo, hi = (1000 * v for v in f["slope_bootstrap"]["ci"])
         rows.append(f"\n{axis}: l2_moved = {1000 * f['intercept']:.2f} mm {1000 * f['slope']:+.2f} mm x {label}, "
-                    f"R^2 {f['r2']:.3f} ({1000 * f['slope_per_doubling']:+.2f} mm per doubling)")
+                    f"R^2 {f['r2']:.3f} ({1000 * f['slope_per_doubling']:+.2f} mm per doubling); slope 95 % "
+                    f"paired bootstrap [{lo:+.2f}, {hi:+.2f}] mm per 10x, negative in "
+                    f"{100 * f['slope_bootstrap']['share_negative']:.1f} % of resamples; largest / smallest point "
+                    f"{lf['ratio']:.3f} [{lf['ci'][0]:.3f}, {lf['ci'][1]:.3f}]")
     return "\n".join(rows)
 
 
@@ -139,8 +172,20 @@ def main(argv: list[str]) -> int:
     out = {"steps": args.steps, "fit_form": "l2_moved [m] = intercept + slope * log10(x)",
            "data": {"preset": args.data_preset, "points": data_points},
            "model": {"clips": args.model_clips, "points": model_points}}  # fmt: skip
+    from pointworld.eval.metrics import ratio_with_ci
+
     for block in (out["data"], out["model"]):
-        block["fit"] = log_linear_fit([q["x"] for q in block["points"]], [q["l2_moved"] for q in block["points"]])
+        pts = block["points"]
+        if any(q["clip_ids"] != pts[0]["clip_ids"] for q in pts):
+            raise ValueError("eval: the points were evaluated on different clips; evaluate all on the same EVAL")
+        block["fit"] = log_linear_fit([q["x"] for q in pts], [q["l2_moved"] for q in pts])
+        block["fit"]["slope_bootstrap"] = slope_interval(np.array([q["l2_moved_per_clip"] for q in pts]),
+                                                         np.array([q["x"] for q in pts]))
+        # the largest point against the smallest on the same clips (paired)
+        block["last_vs_first"] = ratio_with_ci(np.array(pts[-1]["l2_moved_per_clip"]),
+                                               np.array(pts[0]["l2_moved_per_clip"]))
+    for q in data_points + model_points:  # the per-clip lists served the intervals; keep the JSON short
+        del q["l2_moved_per_clip"], q["clip_ids"]
     if args.png is not None:
         _plot(out["data"], out["model"], args.png, args.steps)
         out["png"] = str(args.png)

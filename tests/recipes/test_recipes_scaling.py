@@ -87,6 +87,23 @@ def test_log_linear_fit_recovers_slope_intercept_and_r2():
     assert 0 < noisy["r2"] < 1
     with pytest.raises(ValueError, match="positive"):
         fit.log_linear_fit([0.0, 1.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="two different values"):
+        fit.log_linear_fit([5.0, 5.0], [1.0, 2.0])
+
+
+def test_slope_interval_is_paired_over_clips():
+    x = np.array([32.0, 64, 128, 512])
+    rng = np.random.default_rng(0)
+    clip_level = rng.uniform(0.01, 0.06, size=40)  # hard and easy clips, shared by every point
+    exact = clip_level[None, :] - 0.002 * np.log10(x)[:, None]  # (points, clips): every clip gains the same
+    out = fit.slope_interval(exact, x)
+    assert out["ci"][0] == pytest.approx(-0.002) and out["ci"][1] == pytest.approx(-0.002)
+    assert out["share_negative"] == 1.0 and out["num_clips"] == 40
+    exact[:, 3] = np.nan  # a clip without moving points is left out of every point
+    assert fit.slope_interval(exact, x)["num_clips"] == 39
+    noisy = exact + rng.normal(0, 0.004, size=exact.shape)
+    wide = fit.slope_interval(noisy, x)
+    assert wide["ci"][0] < -0.002 < wide["ci"][1] and 0.5 < wide["share_negative"] <= 1.0
 
 
 def _fake_point(work: Path, name: str, l2_moved: float, steps: int) -> None:
@@ -96,7 +113,8 @@ def _fake_point(work: Path, name: str, l2_moved: float, steps: int) -> None:
     (work / f"{name}.time.jsonl").write_text('{"user_s": 3, "sys_s": 1, "wall_s": 9}\n'
                                              '{"user_s": 2, "sys_s": 0, "wall_s": 1}\n')
     (work / f"{name}.eval.json").write_text(json.dumps({
-        "l2_moved": l2_moved, "l2_static": 0.001, "num_clips": 8,
+        "l2_moved": l2_moved, "l2_static": 0.001, "num_clips": 3, "l2_moved_per_step": [0.002] + [0.03] * 9,
+        "l2_moved_per_clip": [l2_moved - 0.001, None, l2_moved + 0.001], "clip_ids": ["c0", "c1", "c2"],
         "l2_moved_vs_zero_motion": {"ratio": l2_moved / 0.04, "ci": [0.5, 0.9]},
         "baselines": {"zero_motion": {"l2_moved": 0.04}}}))  # fmt: skip
 
@@ -114,6 +132,9 @@ def test_fit_main_reads_points_and_budgets_and_refuses_mixed_budgets(tmp_path, c
     assert out["data"]["fit"]["slope"] == pytest.approx(-0.002) and out["data"]["fit"]["r2"] == pytest.approx(1.0)
     assert out["model"]["points"][0]["x"] < out["model"]["points"][1]["x"] < out["model"]["points"][2]["x"]
     assert out["model"]["fit"]["slope"] < 0
+    assert out["data"]["fit"]["slope_bootstrap"]["ci"] == pytest.approx([-0.002, -0.002])
+    first, last = out["data"]["points"][0]["l2_moved"], out["data"]["points"][-1]["l2_moved"]
+    assert out["data"]["last_vs_first"]["ratio"] == pytest.approx(last / first)
     assert out["data"]["points"][0]["budget"] == {"steps": 600, "batch_size": 2, "lr": 5e-4, "trainer_s": 10.0,
                                                   "wall_s": 10, "cpu_s": 6}  # fmt: skip
     assert (tmp_path / "s.png").stat().st_size > 0
@@ -122,4 +143,9 @@ def test_fit_main_reads_points_and_budgets_and_refuses_mixed_budgets(tmp_path, c
     assert "| data | nano |" in table and "R^2 1.000" in table
     (tmp_path / "nano_64.train.json").write_text(json.dumps({"steps": 900, "elapsed_s": 10.0}))
     with pytest.raises(ValueError, match="nano_64 trained 900 steps, not 600"):
+        fit.main(args)
+    (tmp_path / "nano_64.train.json").write_text(json.dumps({"steps": 600, "elapsed_s": 10.0}))
+    other = json.loads((tmp_path / "tiny_512.eval.json").read_text())
+    (tmp_path / "tiny_512.eval.json").write_text(json.dumps(dict(other, clip_ids=["c0", "c1", "c9"])))
+    with pytest.raises(ValueError, match="different clips"):
         fit.main(args)
