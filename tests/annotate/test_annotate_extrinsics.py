@@ -49,7 +49,8 @@ def test_so3_exp_matches_axis_angle():
     np.testing.assert_allclose(R[2] @ R[2].T, np.eye(3), atol=1e-12)
 
 
-def test_refinement_recovers_known_perturbation():
+@pytest.mark.parametrize("solver", ["gauss_newton", "adam"])
+def test_refinement_recovers_known_perturbation(solver):
     emb = get_embodiment("droid_panda_2f85")
     intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
     T_true = np.stack([_camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25]), _camera([0.45, -0.75, 0.55], [0.45, 0.0, 0.25])])
@@ -59,13 +60,50 @@ def test_refinement_recovers_known_perturbation():
     depth = np.stack([[robot_ray_depth(emb, qq, intr, T) for qq in qpos] for T in T_true]).astype(np.float32)
     assert ((depth > 0).sum(axis=(2, 3)) > 400).all()
     T_init = np.stack([_perturb(T, 25.0, 2.0, s) for s, T in enumerate(T_true)])
-    cfg = RefineConfig(iterations=150, lr=0.1, min_pixels=300, robot_points=12000)
+    cfg = RefineConfig(iterations=150, lr=0.1, min_pixels=300, robot_points=12000, solver=solver)
     pts = robot_points_base(emb, robot_surface(emb, cfg.robot_points), qpos)
     res = refine_extrinsics(T_init, [intr, intr], depth, pts, cfg)
     assert res.l1_after < 0.3 * res.l1_before
+    # Gauss-Newton converges (here to ~0.3 mm / 0.06 deg in under 10 steps); Adam gets within the A.5.2 budget
+    tol_mm, tol_deg = (1.0, 0.15) if solver == "gauss_newton" else (5.0, 0.5)
     for v in range(2):
         mm, deg = pose_error(res.T_base_cam[v], T_true[v])
-        assert mm < 5.0 and deg < 0.5, (v, mm, deg)
+        assert mm < tol_mm and deg < tol_deg, (v, mm, deg)
+    if solver == "gauss_newton":
+        assert len(res.history) < cfg.gn_iterations
+
+
+def test_gauss_newton_ignores_an_occluder_in_front_of_the_robot():
+    """An object 10 cm in front of the robot over the left 90 of 160 columns gives residuals beyond the gate:
+    the truncated L1 leaves them out (with gate=1.0 the same run ends 160 mm / 10 deg off)."""
+    emb = get_embodiment("droid_panda_2f85")
+    intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
+    T_true = _camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25])[None]
+    q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8], [0.4, 0.1, -0.2, -1.9, 0.1, 2.1, 0.3]])
+    qpos = emb.full_qpos(q, np.ones((2, 1)))
+    depth = np.stack([[robot_ray_depth(emb, qq, intr, T_true[0]) for qq in qpos]]).astype(np.float32)
+    occluded = depth.copy()
+    occluded[..., :90] = np.where(depth[..., :90] > 0, depth[..., :90] - 0.1, 0.0)
+    cfg = RefineConfig(min_pixels=200, robot_points=12000)
+    pts = robot_points_base(emb, robot_surface(emb, cfg.robot_points), qpos)
+    T_init = _perturb(T_true[0], 25.0, 2.0, 3)[None]
+    res = refine_extrinsics(T_init, [intr], occluded, pts, cfg)
+    mm, deg = pose_error(res.T_base_cam[0], T_true[0])
+    assert mm < 2.0 and deg < 0.3, (mm, deg)
+
+
+def test_refinement_rejects_a_bad_solver_and_visibility_period():
+    emb = get_embodiment("droid_panda_2f85")
+    intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
+    T = _camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25])[None]
+    qpos = emb.full_qpos(np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]]), np.ones((1, 1)))
+    depth = np.stack([[robot_ray_depth(emb, qpos[0], intr, T[0])]]).astype(np.float32)
+    pts = robot_points_base(emb, robot_surface(emb, 4000), qpos)
+    with pytest.raises(ValueError, match="solver: expected 'gauss_newton' or 'adam'"):
+        refine_extrinsics(T, [intr], depth, pts, RefineConfig(min_pixels=100, robot_points=4000, solver="lbfgs"))
+    with pytest.raises(ValueError, match="visibility_every: must be >= 1"):
+        refine_extrinsics(T, [intr], depth, pts, RefineConfig(min_pixels=100, robot_points=4000, solver="adam",
+                                                              visibility_every=0))
 
 
 def test_refinement_rejects_invisible_robot():

@@ -5,14 +5,16 @@ Initialisation: the dataset's values by default; `init_from_wrist_chain` is the 
 multi-view pose estimator (pointworld.annotate.adapters.VGGTPoses).
 
 Refinement: a 6-DoF update per external camera, T_base_cam <- T_base_cam exp(delta) (the error lives in
-the camera frame), shared by all frames, optimised jointly for all cameras by Adam on the robot-depth
-reprojection L1 of A.5.2. Robot surface points (all links, sampled on the visual meshes) are carried by
-forward kinematics of the recorded joints, projected through the current extrinsics, z-buffered and
-deduplicated per pixel (the nearest point of a pixel is the one the camera sees); the observed depth is
-read bilinearly at the projection, so the loss has gradients across the image as well as along the
-optical axis. Supervision: observed depth in [0.3, 2.0] m, |residual| below `gate` (pixels where a scene
-object hides the robot, or the robot's silhouette spills onto background); camera-frame pairs with fewer
-than `min_pixels` robot pixels are dropped before refinement (for every camera, as A.5.2).
+the camera frame), shared by all frames, optimised for all cameras on the robot-depth reprojection L1 of
+A.5.2: by default damped Gauss-Newton on the truncated L1 (IRLS; tens of steps, converged), or A.5.2's
+first-order Adam steps (RefineConfig.solver). Robot surface points (all links, sampled on the visual
+meshes) are carried by forward kinematics of the recorded joints, projected through the current
+extrinsics, z-buffered and deduplicated per pixel (the nearest point of a pixel is the one the camera
+sees); the observed depth is read bilinearly at the projection, so the loss has gradients across the
+image as well as along the optical axis. Supervision: observed depth in [0.3, 2.0] m, |residual| below
+`gate` (pixels where a scene object hides the robot, or the robot's silhouette spills onto background);
+camera-frame pairs with fewer than `min_pixels` robot pixels are dropped before refinement (for every
+camera, as A.5.2).
 Parameters are scaled (1 unit = 1 cm, 1 degree) so one learning rate suits both.
 """
 
@@ -48,8 +50,10 @@ class RefineConfig:
     """Observed depth range that supervises (m)."""
     min_pixels: int = 2000
     """Camera-frame pairs with fewer valid robot pixels are dropped (for all cameras)."""
-    gate: float = 0.08
-    """Residuals larger than this (m) are ignored (occluded robot, silhouette on background)."""
+    gate: float = 0.03
+    """Residuals larger than this (m) are ignored (occluded robot, silhouette on background; the Gauss-Newton
+    objective is the L1 truncated here). 0.08 let stereo's fattened silhouettes pull: 0.03 brought the worst
+    of 6 held-out cameras from 5.9 to 4.6 mm."""
     zbuffer_tol: float = 0.01
     """A robot point is visible if within this (m) of its pixel's nearest robot point."""
     interior: int = 0
@@ -63,6 +67,23 @@ class RefineConfig:
     """Surface points sampled on the robot's links."""
     seed: int = 0
     """Seed of the surface sample."""
+    solver: str = "gauss_newton"
+    """'gauss_newton': damped Gauss-Newton (Levenberg-Marquardt) on the same L1 objective by iteratively
+    reweighted least squares, the z-buffer redone every step; converges in tens of steps where Adam's
+    first-order steps crawl along the poorly conditioned rotation-translation direction (200 Adam steps
+    stopped 4-8 mm short on held-out episodes, 800 reached ~2.5 mm). 'adam': A.5.2's first-order steps
+    (iterations, lr, cosine decay)."""
+    gn_iterations: int = 30
+    """Gauss-Newton steps at most (stops earlier once no camera moves more than 10 um / 0.001 deg)."""
+    gn_tap_jump: float = 0.02
+    """Gauss-Newton: points whose four bilinear depth taps span more than this (m) are left out of the step
+    (across a depth edge the image gradient is a step, not a slope, and would swamp the normal equations)."""
+    irls_eps: float = 0.002
+    """IRLS weight 1 / max(|r|, eps) (m): residuals below eps weigh as if eps (a smoothed L1)."""
+    visibility_every: int = 10
+    """Steps between z-buffer passes: which robot points supervise is decided on the whole sample every
+    this many steps and kept in between (a step moves a camera by under a millimetre, so the visible set
+    hardly changes), and each step projects only those points. 1 = every step."""
 
 
 def robot_surface(embodiment: Embodiment, num_points: int, seed: int = 0) -> SurfaceSample:
@@ -118,53 +139,112 @@ class RobotPixels:
     point: torch.Tensor
 
 
-def robot_pixels(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
-                 cfg: RefineConfig) -> RobotPixels:
-    """Project robot points and read the observed depth there.
-
-    points: (F, P, 3) base frame; T_base_cam: (V, 4, 4); K: (V, 3, 3); depth: (V, F, H, W) observed, 0 = invalid.
-    Differentiable in T_base_cam (the z-buffer and validity are decided without gradients).
-    """
-    V, Fn, H, W = depth.shape
+def _project(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor):
+    """points (F, P, 3) base frame, T_base_cam (V, 4, 4), K (V, 3, 3) -> u, v, z: (V, F, P) each."""
     R, t = T_base_cam[:, :3, :3], T_base_cam[:, :3, 3]
     cam = (points[None] - t[:, None, None, :]) @ R[:, None]  # (V, F, P, 3): rows of Rᵀ (x - t)
     z = cam[..., 2]
     zs = z.clamp_min(1e-6)
     u = K[:, 0, 0, None, None] * cam[..., 0] / zs + K[:, 0, 2, None, None]
     v = K[:, 1, 1, None, None] * cam[..., 1] / zs + K[:, 1, 2, None, None]
+    return u, v, z
+
+
+@torch.no_grad()
+def visible_robot_points(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
+                         cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(cam, frame, point) int64 (K,) indices of the robot points that supervise under T_base_cam: each the
+    nearest robot point of its pixel, whose observed depth is trusted (and interior, when cfg.interior).
+
+    points: (F, P, 3) base frame; T_base_cam: (V, 4, 4); K: (V, 3, 3); depth: (V, F, H, W) observed, 0 = invalid.
+    """
+    V, Fn, H, W = depth.shape
+    u, v, z = _project(points, T_base_cam, K)
+    ui, vi = torch.round(u).long(), torch.round(v).long()
+    inside = (z > 1e-3) & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
+    pix = (torch.arange(V)[:, None, None] * Fn + torch.arange(Fn)[None, :, None]) * (H * W) + vi * W + ui
+    pix = torch.where(inside, pix, torch.zeros_like(pix))
+    zk = torch.where(inside, z, torch.full_like(z, float("inf")))
+    zbuf = torch.full((V * Fn * H * W,), float("inf"), dtype=z.dtype)
+    zbuf.scatter_reduce_(0, pix.reshape(-1), zk.reshape(-1), reduce="amin")
+    # Points are samples, so some pixels of a front surface hold only a point of a surface behind it:
+    # compare with the nearest point in a 3x3 neighbourhood (min-pooled z-buffer) to drop those too.
+    zimg = zbuf.reshape(V * Fn, 1, H, W)
+    zimg = torch.where(torch.isinf(zimg), torch.full_like(zimg, 1e6), zimg)
+    zmin = -F.max_pool2d(-zimg, 3, stride=1, padding=1)
+    nearest = inside & (zk <= zbuf[pix] + 1e-9) & (zk <= zmin.reshape(-1)[pix] + cfg.zbuffer_tol)
+    if cfg.interior > 0:
+        k = 2 * cfg.interior + 1
+        # on the hole-filled z-buffer (points are samples: the raw one has gaps inside the silhouette)
+        zlo = -F.max_pool2d(-zmin, k, stride=1, padding=cfg.interior)
+        zhi = F.max_pool2d(zmin, k, stride=1, padding=cfg.interior)
+        flat = (zhi - zlo).reshape(-1)[pix]
+        nearest &= flat < cfg.interior_jump  # no silhouette (1e6) or depth edge in the window
+    obs_near = depth.reshape(-1)[pix]
+    lo, hi = cfg.trusted_depth
+    keep = nearest & (obs_near >= lo) & (obs_near <= hi)
+    return keep.nonzero(as_tuple=True)
+
+
+def _depth_at(points: torch.Tensor, T_point: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
+              idx: tuple[torch.Tensor, torch.Tensor, torch.Tensor], cfg: RefineConfig):
+    """Core of robot_pixels_at with one camera pose per chosen point: T_point (K, 4, 4) camera -> base.
+
+    Returns obs (K,) bilinear observed depth, z (K,) predicted depth and ok (K,) bool (trusted, and the
+    bilinear and nearest-pixel depths agree within cfg.gate)."""
+    V, Fn, H, W = depth.shape
+    cam_i, frame_i, point_i = idx
+    R, t = T_point[:, :3, :3], T_point[:, :3, 3]  # (K, 3, 3), (K, 3)
+    X = points[frame_i, point_i]  # (K, 3)
+    c = ((X - t)[:, None, :] @ R)[:, 0]  # (K, 3) = Rᵀ (x - t)
+    z = c[:, 2]
+    zs = z.clamp_min(1e-6)
+    Kc = K[cam_i]
+    u = Kc[:, 0, 0] * c[:, 0] / zs + Kc[:, 0, 2]
+    v = Kc[:, 1, 1] * c[:, 1] / zs + Kc[:, 1, 2]
+    img = cam_i * Fn + frame_i  # (K,) image index in the (V * F) stack
+    flat = depth.reshape(-1)
     with torch.no_grad():
-        ui, vi = torch.round(u).long(), torch.round(v).long()
-        inside = (z > 1e-3) & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
-        pix = (torch.arange(V)[:, None, None] * Fn + torch.arange(Fn)[None, :, None]) * (H * W) + vi * W + ui
-        pix = torch.where(inside, pix, torch.zeros_like(pix))
-        zk = torch.where(inside, z, torch.full_like(z, float("inf")))
-        zbuf = torch.full((V * Fn * H * W,), float("inf"), dtype=z.dtype)
-        zbuf.scatter_reduce_(0, pix.reshape(-1), zk.reshape(-1), reduce="amin")
-        # Points are samples, so some pixels of a front surface hold only a point of a surface behind it:
-        # compare with the nearest point in a 3x3 neighbourhood (min-pooled z-buffer) to drop those too.
-        zimg = zbuf.reshape(V * Fn, 1, H, W)
-        zimg = torch.where(torch.isinf(zimg), torch.full_like(zimg, 1e6), zimg)
-        zmin = -F.max_pool2d(-zimg, 3, stride=1, padding=1)
-        nearest = inside & (zk <= zbuf[pix] + 1e-9) & (zk <= zmin.reshape(-1)[pix] + cfg.zbuffer_tol)
-        if cfg.interior > 0:
-            k = 2 * cfg.interior + 1
-            # on the hole-filled z-buffer (points are samples: the raw one has gaps inside the silhouette)
-            zlo = -F.max_pool2d(-zmin, k, stride=1, padding=cfg.interior)
-            zhi = F.max_pool2d(zmin, k, stride=1, padding=cfg.interior)
-            flat = (zhi - zlo).reshape(-1)[pix]
-            nearest &= flat < cfg.interior_jump  # no silhouette (1e6) or depth edge in the window
-        obs_near = depth.reshape(-1)[pix]
+        ui = torch.round(u).long().clamp(0, W - 1)
+        vi = torch.round(v).long().clamp(0, H - 1)
+        obs_near = flat[(img * H + vi) * W + ui]
+    # bilinear observed depth at the projection (gradients flow through u, v), by hand: one tap set per point
+    x0f, y0f = torch.floor(u.detach()), torch.floor(v.detach())
+    ax, ay = u - x0f, v - y0f
+    x0 = x0f.long().clamp(0, W - 1)
+    y0 = y0f.long().clamp(0, H - 1)
+    x1, y1 = (x0 + 1).clamp(max=W - 1), (y0 + 1).clamp(max=H - 1)
+    base = img * H
+    d00, d01 = flat[(base + y0) * W + x0], flat[(base + y0) * W + x1]
+    d10, d11 = flat[(base + y1) * W + x0], flat[(base + y1) * W + x1]
+    obs = (d00 * (1 - ax) + d01 * ax) * (1 - ay) + (d10 * (1 - ax) + d11 * ax) * ay
+    with torch.no_grad():
         lo, hi = cfg.trusted_depth
-        keep = nearest & (obs_near >= lo) & (obs_near <= hi)
-    # bilinear observed depth at the projection (gradients flow through u, v)
-    grid = torch.stack([2 * (u + 0.5) / W - 1, 2 * (v + 0.5) / H - 1], -1)  # (V, F, P, 2), align_corners=False
-    obs = F.grid_sample(depth.reshape(V * Fn, 1, H, W), grid.reshape(V * Fn, 1, -1, 2), mode="bilinear",
-                        padding_mode="border", align_corners=False).reshape(V, Fn, -1)
-    with torch.no_grad():
-        # bilinear taps that touch an invalid (0) pixel are unreliable: compare with nearest-neighbour
-        keep &= (obs - obs_near).abs() < cfg.gate
-    idx = keep.nonzero(as_tuple=True)
-    return RobotPixels(obs[idx], z[idx], idx[0], idx[1], idx[2])
+        ok = ((obs - obs_near).abs() < cfg.gate) & (obs_near >= lo) & (obs_near <= hi)
+        taps = torch.stack([d00, d01, d10, d11])
+        spread = taps.amax(0) - taps.amin(0)  # (K,) depth step under the bilinear taps
+    return obs, z, ok, spread
+
+
+def robot_pixels_at(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
+                    idx: tuple[torch.Tensor, torch.Tensor, torch.Tensor], cfg: RefineConfig) -> RobotPixels:
+    """Observed and predicted depth of the chosen robot points idx = (cam, frame, point), differentiable in
+    T_base_cam: only these points are projected, so an optimiser step costs the supervising pixels, not the
+    whole sample. Points whose bilinear depth disagrees with the nearest pixel's by more than cfg.gate (a tap
+    on an invalid pixel or across a depth edge) are dropped. Shapes as in visible_robot_points."""
+    obs, z, ok, _ = _depth_at(points, T_base_cam[idx[0]], K, depth, idx, cfg)
+    return RobotPixels(obs[ok], z[ok], idx[0][ok], idx[1][ok], idx[2][ok])
+
+
+def robot_pixels(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
+                 cfg: RefineConfig) -> RobotPixels:
+    """Project robot points and read the observed depth there: visible_robot_points, then robot_pixels_at.
+
+    points: (F, P, 3) base frame; T_base_cam: (V, 4, 4); K: (V, 3, 3); depth: (V, F, H, W) observed, 0 = invalid.
+    Differentiable in T_base_cam (the z-buffer and validity are decided without gradients).
+    """
+    idx = visible_robot_points(points, T_base_cam.detach(), K, depth, cfg)
+    return robot_pixels_at(points, T_base_cam, K, depth, idx, cfg)
 
 
 def reprojection_l1(px: RobotPixels, gate: float | None = None) -> torch.Tensor:
@@ -230,13 +310,25 @@ def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], de
         pick = np.linspace(0, len(frames) - 1, cfg.max_frames).round().astype(int)
         frames, counts = frames[pick], counts[:, pick]
     P, D = P[frames], D[:, frames]
+    if cfg.solver == "gauss_newton":
+        T, history = _gauss_newton(T0, K, D, P, cfg)
+        with torch.no_grad():
+            after = float(reprojection_l1(robot_pixels(P, T, K, D, cfg)))
+        return RefineResult(T.double().numpy(), frames, history, counts.sum(1).tolist(), history[0], after)
+    if cfg.solver != "adam":
+        raise ValueError(f"solver: expected 'gauss_newton' or 'adam', got {cfg.solver!r}")
     delta = torch.zeros(V, 6, dtype=torch.float32, requires_grad=True)
     opt = torch.optim.Adam([delta], lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.iterations)
     history = []
-    for _ in range(cfg.iterations):
+    if cfg.visibility_every < 1:
+        raise ValueError(f"visibility_every: must be >= 1, got {cfg.visibility_every}")
+    for step in range(cfg.iterations):
         opt.zero_grad()
-        loss = reprojection_l1(robot_pixels(P, apply_update(T0, delta, cfg), K, D, cfg))
+        T = apply_update(T0, delta, cfg)
+        if step % cfg.visibility_every == 0:
+            idx = visible_robot_points(P, T.detach(), K, D, cfg)
+        loss = reprojection_l1(robot_pixels_at(P, T, K, D, idx, cfg))
         loss.backward()
         opt.step()
         sched.step()
@@ -246,6 +338,69 @@ def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], de
         after = float(reprojection_l1(robot_pixels(P, T, K, D, cfg)))
     return RefineResult(T.double().numpy(), frames, history, counts.sum(1).tolist(), history[0] if history else
                         float("nan"), after)
+
+
+def _truncated_l1(obs: torch.Tensor, z: torch.Tensor, ok: torch.Tensor, gate: float) -> float:
+    """Mean over a fixed point set of |obs - z|, counting a point that is not ok (left the robot, crossed an
+    edge) as `gate`: unlike the mean over the ok points, a step cannot lower it by dropping points."""
+    return float(torch.where(ok, (obs - z).abs().clamp_max(gate), torch.full_like(z, gate)).mean())
+
+
+def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.Tensor,
+                  cfg: RefineConfig) -> tuple[torch.Tensor, list[float]]:
+    """Levenberg-Marquardt on the robot-depth L1, per camera (the cameras share no parameter). Shapes as in
+    refine_extrinsics; returns the refined (V, 4, 4) float32 poses and the mean L1 (m) before each step.
+
+    Each step: the z-buffer under the current poses picks the supervising points; their residuals
+    r = observed - predicted depth and Jacobians wrt a local 6-DoF update T exp(delta) (one backward pass:
+    every point gets its own copy of its camera's update, so d r_k / d delta_k is row k of the gradient);
+    IRLS weights w = 1 / max(|r|, eps) turn the L1 into weighted least squares; the damped normal equations
+    (JᵀWJ + λ diag) delta = -JᵀWr give the step, kept only if that camera's L1 (same points) drops."""
+    V = T0.shape[0]
+    T = T0.clone()
+    lam = torch.full((V,), 1e-3, dtype=torch.float64)
+    history = []
+    for _ in range(cfg.gn_iterations):
+        idx = visible_robot_points(P, T, K, D, cfg)
+        cam = idx[0]
+        dk = torch.zeros(len(cam), 6, dtype=torch.float32, requires_grad=True)
+        obs, z, ok, spread = _depth_at(P, apply_update(T[cam], dk, cfg), K, D, idx, cfg)
+        ok = ok & (spread < cfg.gn_tap_jump)  # a linear model of depth holds only on smooth surfaces
+        r = torch.where(ok, obs - z, torch.zeros_like(z))
+        r.sum().backward()
+        J = dk.grad.double()  # (K, 6): row k = d r_k / d delta_k
+        rd = r.detach().double()
+        history.append(float((rd.abs().sum() / ok.sum().clamp_min(1)).item()))
+        # truncated L1: a residual beyond the gate is a scene object hiding the robot (or the silhouette on
+        # background), not misalignment, and gets no weight
+        w = torch.where(ok & (rd.abs() < cfg.gate), 1.0 / rd.abs().clamp_min(cfg.irls_eps), torch.zeros_like(rd))
+        moved = False
+        for v in range(V):
+            m = cam == v
+            if not bool((ok & m).any()):
+                continue
+            Jv, rv, wv = J[m], rd[m], w[m]
+            l1_now = _truncated_l1(obs.detach()[m], z.detach()[m], ok[m], cfg.gate)
+            A = Jv.T @ (wv[:, None] * Jv)
+            g = Jv.T @ (wv * rv)
+            for _try in range(6):  # raise the damping until the step lowers this camera's L1
+                step = -torch.linalg.solve(A + lam[v] * torch.diag(torch.diagonal(A)) + 1e-9 * torch.eye(6,
+                                           dtype=A.dtype), g)
+                Tv = apply_update(T[v : v + 1], step[None].float(), cfg)
+                with torch.no_grad():
+                    sel = tuple(i[m] for i in idx)
+                    o2, z2, ok2, sp2 = _depth_at(P, Tv.expand(int(m.sum()), 4, 4), K, D, sel, cfg)
+                    ok2 &= sp2 < cfg.gn_tap_jump
+                    l1_new = _truncated_l1(o2, z2, ok2, cfg.gate)
+                if l1_new <= l1_now:
+                    T[v] = Tv[0]
+                    lam[v] = max(lam[v] / 3, 1e-7)
+                    moved |= bool(step.abs().max() > 1e-3)  # 1e-3 units = 10 um / 0.001 deg
+                    break
+                lam[v] *= 10
+        if not moved:
+            break
+    return T, history
 
 
 def init_from_wrist_chain(T_E0_W: np.ndarray, T_E0_C: np.ndarray, T_B_G: np.ndarray, T_G_W: np.ndarray) -> np.ndarray:
