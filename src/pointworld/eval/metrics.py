@@ -132,6 +132,43 @@ class MetricAccumulator:
         return out
 
 
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman rank correlation of two (M,) samples: Pearson's r of their ranks, ties given their average
+    rank. NaN when M < 2 or either sample is constant (no ranking to compare)."""
+    from scipy.stats import rankdata
+
+    a, b = np.asarray(a, dtype=np.float64).ravel(), np.asarray(b, dtype=np.float64).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"spearman: samples of different sizes {a.shape} and {b.shape}")
+    if len(a) < 2:
+        return float("nan")
+    ra, rb = rankdata(a) - (len(a) + 1) / 2, rankdata(b) - (len(b) + 1) / 2
+    denom = np.sqrt((ra * ra).sum() * (rb * rb).sum())
+    return float((ra * rb).sum() / denom) if denom > 0 else float("nan")
+
+
+@dataclass
+class SigmaErrorPairs:
+    """(predicted σ, actual error) of the valid point-steps of real-domain clips, pooled over clips, for the
+    uncertainty metric: does a larger predicted σ go with a larger error? (Spearman, rank-based, so the
+    σ scale does not matter.) Simulated clips are left out: A.7 trains σ only on real data."""
+
+    sigma: list[np.ndarray] = field(default_factory=list)
+    error: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, sigma: np.ndarray, errors: np.ndarray, valid: np.ndarray) -> None:
+        """sigma, errors, valid: (H, N) of one clip."""
+        self.sigma.append(np.asarray(sigma, dtype=np.float64)[valid])
+        self.error.append(np.asarray(errors, dtype=np.float64)[valid])
+
+    def summary(self) -> dict[str, Any]:
+        """{'spearman': float (None if undefined), 'pairs': point-steps, 'clips': real clips}."""
+        s = np.concatenate(self.sigma) if self.sigma else np.zeros(0)
+        e = np.concatenate(self.error) if self.error else np.zeros(0)
+        r = spearman(s, e)
+        return dict(spearman=None if np.isnan(r) else r, pairs=int(len(s)), clips=len(self.sigma))
+
+
 def ratio_with_ci(
     values: np.ndarray, reference: np.ndarray, resamples: int = 2000, level: float = 0.95, seed: int = 0
 ) -> dict[str, Any]:

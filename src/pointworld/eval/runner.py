@@ -20,10 +20,12 @@ from pointworld.eval.expert_filter import ExpertFilter
 from pointworld.eval.groups import GROUP_KEYS, clip_group, grouped_summaries
 from pointworld.eval.metrics import (
     MetricAccumulator,
+    SigmaErrorPairs,
     clip_metrics,
     movers,
     point_errors,
     ratio_with_ci,
+    sigma_metres,
     valid_point_steps,
 )
 from pointworld.train.rollout import model_horizon, sliding_window_rollout
@@ -91,7 +93,10 @@ def evaluate_models(
     l2_static, their *_per_step curves, num_clips, num_clips_moved, l2_moved_per_clip and, with an expert
     filter, 'filtered' (the same keys on expert-trusted point-steps only). When 'zero_motion' is among the
     models, every other one also gets 'l2_moved_vs_zero_motion': its l2_moved over zero_motion's with a
-    95 % paired bootstrap interval over clips (metrics.ratio_with_ci). Each summary also holds 'by_category'
+    95 % paired bootstrap interval over clips (metrics.ratio_with_ci). When real-domain clips are among the
+    clips, each summary holds 'sigma_error_real' = {'spearman', 'pairs', 'clips'}: Spearman correlation of
+    predicted σ and actual error over their valid (visible, depth-valid) point-steps (metrics.SigmaErrorPairs).
+    Each summary also holds 'by_category'
     and 'by_behaviour': {group: the same keys over that group's clips, with l2 and l2_moved ratios to
     zero_motion on those clips} (eval.groups; clips without the metadata key fall in group 'unknown')."""
     if not models:
@@ -100,6 +105,7 @@ def evaluate_models(
     plain = {name: MetricAccumulator() for name in models}
     filtered = {name: MetricAccumulator() for name in models} if expert_filter is not None else None
     groups: dict[str, list[str]] = {key: [] for key in GROUP_KEYS}  # one name per clip, in evaluation order
+    sigma_pairs = {name: SigmaErrorPairs() for name in models}
     for model in models.values():
         model.eval()
     for chunk in _batches(clips, cfg.batch_size, max_clips):
@@ -111,11 +117,14 @@ def evaluate_models(
         moved = [movers(c.future_positions, c.scene.points, v, cfg.move_threshold) for c, v in zip(chunk, valid)]
         trusted = [expert_filter.mask(c) for c in chunk] if expert_filter is not None else None
         for name, model in models.items():
-            positions, _ = strategies.get(name, chunked)(model, batch)
+            positions, log_var = strategies.get(name, chunked)(model, batch)
             positions = positions.float().cpu().numpy()
             for b, clip in enumerate(chunk):
                 errors = point_errors(positions[:, offsets[b] : offsets[b + 1]], clip.future_positions)
                 plain[name].add(clip_metrics(errors, valid[b], moved[b]), clip.clip_id)
+                if clip.domain == "real" and log_var is not None:
+                    sigma = sigma_metres(log_var[:, offsets[b] : offsets[b + 1]].float().cpu().numpy())
+                    sigma_pairs[name].add(sigma, errors, valid[b])
                 if filtered is not None:
                     filtered[name].add(clip_metrics(errors, valid[b] & trusted[b], moved[b]), clip.clip_id)
     reference = REFERENCE if REFERENCE in models else None
@@ -123,6 +132,8 @@ def evaluate_models(
     out = {}
     for name in models:
         out[name] = plain[name].summary()
+        if sigma_pairs[name].sigma:
+            out[name]["sigma_error_real"] = sigma_pairs[name].summary()
         for key in GROUP_KEYS:
             out[name][f"by_{key}"] = by_group[key][name]
         if filtered is not None:
