@@ -21,8 +21,9 @@ def _add_planner_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=int, default=None, help="override the profile's MPPI iterations")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="checkpoint for --dynamics model (default: the shipped one)")  # fmt: skip
-    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
-                   help="model arithmetic (bf16 needs a GPU or a CPU with AMX / AVX-512 BF16)")  # fmt: skip
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="auto",
+                   help="model arithmetic; auto (default): bf16 where the CPU has AMX / AVX-512 BF16 (1.7x the fp32 "
+                   "candidate rate, mean 0.05 mm from fp32), else fp32")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="planner noise seed")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
@@ -77,7 +78,9 @@ def load_planning_model(checkpoint: Path | None, precision: str = "fp32"):
     checkpoint loader (pointworld.model.checkpoints); default: the checkpoint shipped in pointworld/checkpoints/tiny."""
     from pointworld.demo import shipped_checkpoint
     from pointworld.model.inference import WEIGHTS_FILE, WorldModel
+    from pointworld.model.precision import resolve_precision
 
+    precision = resolve_precision(precision, "cpu")  # 'auto' -> what this CPU runs natively
     folder = checkpoint if checkpoint is not None else shipped_checkpoint()
     if not Path(folder).exists():
         raise ValueError(f"--checkpoint: no such checkpoint {folder} (the shipped one needs {WEIGHTS_FILE})")
