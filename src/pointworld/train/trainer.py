@@ -40,6 +40,7 @@ from pointworld.atomic import atomic_write_text
 from pointworld.config import EvalConfig, TrainConfig
 from pointworld.data.collate import collate_clips
 from pointworld.errors import CorruptFileError
+from pointworld.model.allocator import keep_freed_memory
 from pointworld.model.registry import build_model, default_model_config, model_spec
 from pointworld.train.checkpoint import (
     checkpoint_path,
@@ -133,6 +134,8 @@ class Trainer:
         self.cfg = cfg
         self.out = Path(out_dir)
         self.info = dist_info or init_distributed(device)
+        if self.info.device.type == "cpu":
+            keep_freed_memory()  # glibc would unmap and refault every large temporary of a step (model.allocator)
         if cfg.batch_size % self.info.world_size:
             raise ValueError(f"batch_size: {cfg.batch_size} is not divisible by {self.info.world_size} processes")
         if cfg.steps <= 0:
