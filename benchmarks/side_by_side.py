@@ -47,6 +47,7 @@ def main() -> None:
     p.add_argument("--max-batch", type=int, default=16)
     p.add_argument("--points", type=int, default=1000)
     p.add_argument("--robot-points", type=int, default=500)
+    p.add_argument("--repeats", type=int, default=3, help="benchmarks/model.py --batched-repeats (median of them)")
     t = sub.add_parser("training", help="benchmarks/train_step.py (the recipe's stage-2 command)")
     t.add_argument("--data", nargs="+", required=True)
     t.add_argument("--steps", type=int, default=22)
@@ -63,7 +64,7 @@ def main() -> None:
             if args.case == "planning":
                 cmd = [sys.executable, str(HERE / "model.py"), "--skip-forward", "--precision", args.precision,
                        "--ks", args.ks, "--max-batch", str(args.max_batch), "--batched-points", str(args.points),
-                       "--robot-points", str(args.robot_points), "--batched-repeats", "1"]  # fmt: skip
+                       "--robot-points", str(args.robot_points), "--batched-repeats", str(args.repeats)]  # fmt: skip
                 result = _run(path, cmd)
                 for row in result["batched_k"]:
                     rows.append(dict(row, tree=name, round=r, key=f"K={row['K']}", rate=row["candidates_per_cpu_s"]))
