@@ -12,7 +12,8 @@ set of points, not on their order, and clips never see each other (the clip inde
 
 How it runs (a gather-GEMM-scatter, as spconv does, with a hand-written backward):
 - the kernel map (`build_neighbours`) is computed once per level and shared by every conv of that level
-  and by their backward passes: a voxel hash (sorted keys, `searchsorted` per offset) gives each
+  and by their backward passes: a dense table of each clip's padded voxel bounding box (one gather per
+  offset) or, where those boxes are large, the sorted voxel keys (`searchsorted` per offset) give each
   non-centre offset's occupied (dst, src) pairs, stored as ONE concatenated pair list grouped by offset;
 - forward: one gather of the source rows of all pairs, one GEMM per offset on its contiguous slice, one
   `index_add_` into the outputs; the centre term is a plain GEMM over the points;
