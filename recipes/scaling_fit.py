@@ -135,7 +135,8 @@ def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
             ax.axhline(1000 * zero[0], color="0.5", lw=1, ls=":", label=f"zero_motion {1000 * zero[0]:.1f} mm")
         ax.plot(x, y, "o", color="tab:blue")
         ax.plot(grid, 1000 * (fit["intercept"] + fit["slope"] * np.log10(grid)), "--", color="tab:orange",
-                label=f"slope {1000 * fit['slope']:.2f} mm / 10x, R² {fit['r2']:.2f}")
+                label=f"slope {1000 * fit['slope']:.2f} mm / 10x [{1000 * fit['slope_bootstrap']['ci'][0]:.2f}, "
+                f"{1000 * fit['slope_bootstrap']['ci'][1]:.2f}], R² {fit['r2']:.2f}")
         ax.set_xscale("log")
         ax.minorticks_off()
         ax.set_xticks(x, [f"{v / 1e6:.2f}M" if v >= 1e5 else f"{v:g}" for v in x])
@@ -143,8 +144,10 @@ def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
         ax.set_ylabel("l2_moved (mm)")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"data ({data['preset']}, {steps} steps)", fontsize=9)
-    axes[1].set_title(f"model size ({model['clips']} clips, {steps} steps)", fontsize=9)
+    batch = data["points"][0]["budget"]["batch_size"]
+    axes[0].set_title(f"data ({data['preset']}, {steps} steps x batch {batch})", fontsize=9)
+    axes[1].set_title(f"model size ({model['clips']} clips, {steps} steps x batch {batch})", fontsize=9)
+    fig.suptitle("held-out l2_moved; slope interval: 95 % paired bootstrap over the evaluation clips", fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
 
