@@ -125,3 +125,41 @@ $PY recipes/ship_checkpoint.py --run "$WORK/pw_gate" --eval "$WORK/eval2_test_s1
     --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" --out src/pointworld/checkpoints/tiny
 $PY recipes/ship_checkpoint.py --run "$WORK/gbnd_s14" --eval "$WORK/eval2_test_s11.json" --work "$WORK" \
     --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" --out src/pointworld/checkpoints/gbnd
+
+# ------------------------------------------------------------------------------------------------------------
+# Stage 3 (issue 11, the model shipped now): the gates made explicit and supervised. Stage 2's follow gate opened
+# to only ~0.2 on grasped points (the ground truth's share of the robot's motion there is ~0.97), and the model
+# moved points ~1-2 mm before they start moving (step-1 error above zero_motion's). Three changes, all warm-started
+# so that step 0 computes stage 2's function (to within 0.25 %):
+#   --robot-follow-gate-inputs   the follow gate also reads the raw scene features (robot distance per step,
+#                                openness, the follow motion) through a small MLP;
+#   --gate-loss-weight 1.0       an auxiliary BCE of that gate against the share of the nearest robot point's
+#                                motion the ground truth follows (train.loss.gate_loss);
+#   --motion-gate --motion-loss-weight 0.2
+#                                a second gate on the head's displacement, trained by a class-balanced BCE on
+#                                "has the point moved > 1 mm by this step" (train.loss.motion_gate_loss).
+#  10. 512 more training clips (seed 5); the three training folders are sampled in proportion to their size;
+#  11. 2000 steps from stage 2. The run that produced the shipped model changed its total twice as the CPU turned
+#      out faster, then slower, than planned: started with --steps 1500, stopped after its step-50 checkpoint,
+#      resumed with --steps 2500, stopped after step 1100, resumed with --steps 2000 (each resume is exact; the
+#      cosine schedule follows the new total, so the learning rate stepped from 1.8e-4 to 1.3e-4 at step 1100).
+#      train_until reproduces that sequence; then evaluation and shipping as in step 9.
+$PW sim generate --out "$WORK/data/train_s5" --num-clips 512 --seed 5 --workers 2 --json > "$WORK/gen_train_s5.json"
+stage3=(--preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs --gate-loss-weight 1.0
+        --motion-gate --motion-loss-weight 0.2 --init-from "$WORK/pw_gate"
+        --data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" --domain-weights 320 192 512
+        --out "$WORK/pw_stage3" --lr 3e-4 --warmup-steps 30 --batch-size $BATCH --checkpoint-every 50 --log-every 10
+        --no-progress --json)
+train_until "$WORK/pw_stage3/checkpoints/step_00000050.safetensors" $PW train "${stage3[@]}" --steps 1500 \
+    > /dev/null 2>> "$WORK/train_pw_stage3.log"
+train_until "$WORK/pw_stage3/checkpoints/step_00001100.safetensors" $PW train "${stage3[@]}" --steps 2500 \
+    > /dev/null 2>> "$WORK/train_pw_stage3.log"
+$PW train "${stage3[@]}" --steps 2000 > "$WORK/train_pw_stage3.json" 2>> "$WORK/train_pw_stage3.log"
+for split in val_s3 test_s11; do
+    $PW eval --checkpoint "$WORK/pw_stage3" --data "$WORK/data/$split" --baselines zero_motion,gripper_follow,gbnd \
+        --json > "$WORK/eval3_$split.json"
+    $PY recipes/results_table.py "$WORK/eval3_$split.json"
+done
+$PY recipes/ship_checkpoint.py --run "$WORK/pw_stage3" --eval "$WORK/eval3_test_s11.json" --work "$WORK" \
+    --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" \
+    --out src/pointworld/checkpoints/tiny

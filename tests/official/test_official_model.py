@@ -16,7 +16,9 @@ from fixture_data import CHECKPOINT, clip_inputs, reference
 
 from pointworld.model.official.convert import convert_checkpoint, load_converted
 
-EXACT = 1e-6  # before the backbone: identical operations
+# before the backbone: identical operations, but fp32 sums in another order: the CPU's BLAS kernels differ by
+# machine (0 on the machine that made the fixture, up to 9.7e-6 on an AMD EPYC with AVX-512 and no AMX)
+EXACT = 3e-5
 DEEP = 1e-4  # after the backbone (pred_norm, log_var, every PTv3 level)
 METRES = 1e-5  # predicted positions
 
