@@ -92,7 +92,8 @@ def markdown_table(out: dict) -> str:
     """The points of both axes as one markdown table (l2 in mm, times in s)."""
     rows = ["| axis | preset | params | train clips | steps x batch | l2_moved (mm) | / zero_motion [95 % CI] "
             "| l2_static (mm) | step-1 l2_moved (mm) | trainer s | CPU s |", "|---" * 11 + "|"]
-    for axis in ("data", "model"):
+    present = [axis for axis in ("data", "model") if out.get(axis)]
+    for axis in present:
         for q in out[axis]["points"]:
             b, ci = q["budget"], q["ratio_ci"] or [float("nan")] * 2
             rows.append(f"| {axis} | {q['preset']} | {q['parameters'] / 1e6:.2f} M | {q['clips']} "
@@ -101,6 +102,8 @@ def markdown_table(out: dict) -> str:
                         f"| {1000 * q['l2_moved_step1']:.2f} "
                         f"| {b['trainer_s']:.0f} | {b.get('cpu_s', float('nan')):.0f} |")
     for axis, label in (("data", "log10 clips"), ("model", "log10 parameters")):
+        if axis not in present:
+            continue
         f, lf = out[axis]["fit"], out[axis]["last_vs_first"]
         lo, hi = (1000 * v for v in f["slope_bootstrap"]["ci"])
         rows.append(f"\n{axis}: l2_moved = {1000 * f['intercept']:.2f} mm {1000 * f['slope']:+.2f} mm x {label}, "
@@ -118,14 +121,16 @@ def _parameters(preset: str) -> int:
     return count_parameters(PointWorldModel(model_preset(preset)))
 
 
-def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
+def _plot(data: dict | None, model: dict | None, png: Path, steps: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for ax, block, label in ((axes[0], data, "training clips"), (axes[1], model, "parameters")):
+    panels = [(b, label) for b, label in ((data, "training clips"), (model, "parameters")) if b]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6), squeeze=False)
+    axes = list(axes[0])
+    for ax, (block, label) in zip(axes, panels, strict=True):
         x = np.array([p["x"] for p in block["points"]], dtype=float)
         y = 1000 * np.array([p["l2_moved"] for p in block["points"]])
         fit = block["fit"]
@@ -144,9 +149,9 @@ def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
         ax.set_ylabel("l2_moved (mm)")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    batch = data["points"][0]["budget"]["batch_size"]
-    axes[0].set_title(f"data ({data['preset']}, {steps} steps x batch {batch})", fontsize=9)
-    axes[1].set_title(f"model size ({model['clips']} clips, {steps} steps x batch {batch})", fontsize=9)
+        batch = block["points"][0]["budget"]["batch_size"]
+        ax.set_title(f"data ({block['preset']}, {steps} steps x batch {batch})" if block is data else
+                     f"model size ({block['clips']} clips, {steps} steps x batch {batch})", fontsize=9)
     fig.suptitle("held-out l2_moved; slope interval: 95 % paired bootstrap over the evaluation clips", fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
@@ -155,14 +160,16 @@ def _plot(data: dict, model: dict, png: Path, steps: int) -> None:
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", type=Path, required=True)
-    p.add_argument("--sizes", type=int, nargs="+", required=True)
-    p.add_argument("--presets", nargs="+", required=True)
+    p.add_argument("--sizes", type=int, nargs="*", default=[], help="data axis: training-set sizes (none: no axis)")
+    p.add_argument("--presets", nargs="*", default=[], help="model axis: presets (none: no axis)")
     p.add_argument("--data-preset", required=True)
     p.add_argument("--model-clips", type=int, required=True)
     p.add_argument("--steps", type=int, required=True, help="the step budget of every point (recorded)")
     p.add_argument("--png", type=Path)
     p.add_argument("--markdown", action="store_true", help="print a markdown table of the points instead of JSON")
     args = p.parse_args(argv)
+    if not args.sizes and not args.presets:
+        p.error("--sizes / --presets: give the points of at least one axis")
     params = {m: _parameters(m) for m in {args.data_preset, *args.presets}}
     data_points = [dict(_point(args.work, args.data_preset, n), x=n, parameters=params[args.data_preset])
                    for n in args.sizes]
@@ -173,11 +180,11 @@ def main(argv: list[str]) -> int:
             raise ValueError(f"--steps: run {q['preset']}_{q['clips']} trained {q['budget']['steps']} steps, not "
                              f"{args.steps}; finish it (rerun recipes/scaling.sh with STEPS={args.steps})")
     out = {"steps": args.steps, "fit_form": "l2_moved [m] = intercept + slope * log10(x)",
-           "data": {"preset": args.data_preset, "points": data_points},
-           "model": {"clips": args.model_clips, "points": model_points}}  # fmt: skip
+           "data": {"preset": args.data_preset, "points": data_points} if data_points else None,
+           "model": {"clips": args.model_clips, "points": model_points} if model_points else None}  # fmt: skip
     from pointworld.eval.metrics import ratio_with_ci
 
-    for block in (out["data"], out["model"]):
+    for block in (b for b in (out["data"], out["model"]) if b):
         pts = block["points"]
         if any(q["clip_ids"] != pts[0]["clip_ids"] for q in pts):
             raise ValueError("eval: the points were evaluated on different clips; evaluate all on the same EVAL")

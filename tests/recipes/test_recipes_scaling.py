@@ -141,6 +141,13 @@ def test_fit_main_reads_points_and_budgets_and_refuses_mixed_budgets(tmp_path, c
     assert fit.main([*args, "--markdown"]) == 0
     table = capsys.readouterr().out
     assert "| data | nano |" in table and "R^2 1.000" in table
+    data_only = ["--work", str(tmp_path), "--sizes", *map(str, sizes), "--data-preset", "nano", "--model-clips", "512",
+                 "--steps", "600"]  # fmt: skip
+    assert fit.main([*data_only, "--png", str(tmp_path / "d.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model"] is None and out["data"]["fit"]["slope"] == pytest.approx(-0.002)
+    with pytest.raises(SystemExit):  # neither axis
+        fit.main(["--work", str(tmp_path), "--data-preset", "nano", "--model-clips", "512", "--steps", "600"])
     (tmp_path / "nano_64.train.json").write_text(json.dumps({"steps": 900, "elapsed_s": 10.0}))
     with pytest.raises(ValueError, match="nano_64 trained 900 steps, not 600"):
         fit.main(args)
