@@ -21,6 +21,8 @@ Choices, each a LossConfig field:
 - on simulation clips s is replaced by one detached batch-wise constant: the log of the mean predicted
   variance e^s over the batch's supervised real points (all processes together under DDP), or
   `sim_log_var` when the batch has no real supervision.
+- beyond the paper, two optional auxiliary BCE terms train the shipped model's gates (ModelConfig.robot_follow_gate
+  and motion_gate): `gate_weight` x gate_loss and `motion_weight` x motion_gate_loss; both weights default to 0.
 """
 
 from __future__ import annotations
