@@ -95,6 +95,26 @@ def test_resume_refuses_different_settings(tmp_path):
                 device="cpu").run()
 
 
+def test_resume_of_a_run_older_than_new_config_fields(tmp_path):
+    """A checkpoint written before a config field existed resumes: the field counts as its default there."""
+    from pointworld.train.checkpoint import save_checkpoint
+
+    Trainer(_cfg(steps=3), tmp_path / "r", _sources(), model_cfg=MODEL, progress=False, device="cpu").run()
+    path = list_checkpoints(tmp_path / "r" / "checkpoints")[-1][1]
+    model_state, optim_state, meta = load_checkpoint(path)
+    meta.pop("torch_rng")  # save_checkpoint stores the RNG state itself
+    for key in ("gate_weight", "motion_weight"):  # loss fields added after such a run, at their defaults here
+        del meta["train_config"]["loss"][key]
+    del meta["model"]["config"]["hidden"]  # a model field missing: its default (64) is not this run's 16
+    save_checkpoint(path, model_state, optim_state, meta)
+    with pytest.raises(ValueError, match="model differs"):
+        Trainer(_cfg(steps=5), tmp_path / "r", _sources(), model_cfg=MODEL, progress=False, device="cpu").run()
+    meta["model"]["config"]["hidden"] = MODEL.hidden
+    save_checkpoint(path, model_state, optim_state, meta)
+    summary = Trainer(_cfg(steps=5), tmp_path / "r", _sources(), model_cfg=MODEL, progress=False, device="cpu").run()
+    assert summary["resumed_from"] == 3 and summary["steps"] == 5
+
+
 def test_training_lowers_the_loss(tmp_path):
     cfg = _cfg(steps=20, lr=5e-3, warmup_steps=2, checkpoint_every=100, log_every=1)
     Trainer(cfg, tmp_path / "t", _sources(), model_cfg=MODEL, progress=False, device="cpu").run()

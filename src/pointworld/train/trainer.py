@@ -37,11 +37,11 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from pointworld.atomic import atomic_write_text
-from pointworld.config import EvalConfig, TrainConfig
+from pointworld.config import EvalConfig, TrainConfig, config_from_dict
 from pointworld.data.collate import collate_clips
 from pointworld.errors import CorruptFileError
 from pointworld.model.allocator import keep_freed_memory
-from pointworld.model.registry import build_model, default_model_config, model_spec
+from pointworld.model.registry import build_model, default_model_config, model_config_class, model_spec
 from pointworld.train.checkpoint import (
     checkpoint_path,
     list_checkpoints,
@@ -65,6 +65,12 @@ RESUMABLE_CHANGES = frozenset(
 LOG_COLUMNS = ("step", "loss", "huber", "log_var", "sim_log_var", "supervised", "lr", "grad_norm", "clips_per_s",
                "elapsed_s", "gate", "motion")
 EVAL_COLUMNS = ("step", "l2", "l2_moved", "l2_static", "num_clips")
+
+
+def _canonical_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    """A saved model spec with the config fields added since it was written filled in with their defaults."""
+    cfg = config_from_dict(model_config_class(spec["name"]), spec["config"])
+    return json.loads(json.dumps(model_spec(spec["name"], cfg)))
 
 
 class CsvLog:
@@ -205,6 +211,8 @@ class Trainer:
 
     def _check_resumable(self, saved: dict[str, Any]) -> None:
         now = dataclasses.asdict(self.cfg)
+        # a field added after the run started holds its default there (new fields default to the old behaviour)
+        saved = dataclasses.asdict(config_from_dict(TrainConfig, saved))
         changed = sorted(
             k for k in now if k not in RESUMABLE_CHANGES and json.dumps(now[k]) != json.dumps(saved.get(k))
         )
@@ -272,7 +280,7 @@ class Trainer:
             return False
         model_state, optim_state, meta = loaded
         self._check_resumable(meta["train_config"])
-        if meta["model"] != json.loads(json.dumps(self.spec)):
+        if _canonical_spec(meta["model"]) != json.loads(json.dumps(self.spec)):
             raise ValueError(f"--out {self.out}: the checkpoint's model differs from this run's model")
         if meta["world_size"] != self.info.world_size:
             raise ValueError(
