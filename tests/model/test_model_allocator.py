@@ -23,20 +23,35 @@ print(took, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-def _faults(keep: bool) -> tuple[bool, int]:
-    out = subprocess.run([sys.executable, "-c", _CHAIN, "1" if keep else "0"], capture_output=True, text=True,
-                         check=True).stdout.split()  # fmt: skip
-    return out[0] == "True", int(out[1])
+# glibc's own bookkeeping after the chain: how many bytes the heap (not mmap) holds. Independent of the kernel:
+# page-fault counts also depend on whether the VM pages out cold memory (DAMON), which varies by machine.
+_HEAP = _CHAIN + """
+import ctypes
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                               "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL(None)
+libc.mallinfo2.restype = MallInfo2
+print(libc.mallinfo2().arena)
+"""
+
+
+def _run(code: str, keep: bool) -> list[str]:
+    return subprocess.run([sys.executable, "-c", code, "1" if keep else "0"], capture_output=True, text=True,
+                          check=True).stdout.split()  # fmt: skip
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc tuning")
-def test_freed_large_blocks_are_reused_without_page_faults():
-    took, kept = _faults(True)
-    _, default = _faults(False)
-    assert took
-    assert default > 3 * 3 * 16384 * 0.9, default  # glibc's default unmaps and refaults each temporary
-    # the tuned heap hands the same pages back (here ~1/3 still refault: this VM's DAMON pages out cold memory)
-    assert kept < default / 2, (kept, default)
+def test_freed_large_blocks_stay_in_the_heap_and_refault_less():
+    took, kept_faults, kept_heap = _run(_HEAP, True)
+    _, default_faults, default_heap = _run(_HEAP, False)
+    assert took == "True"
+    # defaults: the 64 MiB temporaries are mmapped and returned on free; tuned: they come from the heap and stay
+    # there for the next op (measured: 87 MB of heap, Python and torch, against 490 MB)
+    assert int(kept_heap) >= int(default_heap) + 2 * (64 << 20), (kept_heap, default_heap)
+    assert int(default_faults) > 3 * 3 * 16384 * 0.9, default_faults  # each refaulted temporary is 16384 pages
+    # fewer refaults (not zero: a VM that pages out cold memory, as this one's DAMON does, refaults some)
+    assert int(kept_faults) < int(default_faults), (kept_faults, default_faults)
 
 
 def test_keep_freed_memory_is_idempotent():
