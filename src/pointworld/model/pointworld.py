@@ -94,6 +94,15 @@ def validate_batch(batch: PackedBatch, horizon: int) -> None:
             raise ValueError(f"{name}: contains NaN or inf values")
 
 
+def _raw_feature_mlp(inputs: int, outputs: int) -> nn.Sequential:
+    """inputs -> GATE_MLP_HIDDEN -> outputs MLP whose output layer starts at zero: added to a gate's logit, it
+    leaves a warm-started gate where it was until it learns something."""
+    mlp = nn.Sequential(nn.Linear(inputs, GATE_MLP_HIDDEN), nn.GELU(), nn.Linear(GATE_MLP_HIDDEN, outputs))
+    nn.init.zeros_(mlp[2].weight)
+    nn.init.zeros_(mlp[2].bias)
+    return mlp
+
+
 def _gate_logit(head: nn.Module, mlp: nn.Module | None, feat: torch.Tensor, scene_feat: torch.Tensor,
                 dtype: torch.dtype) -> torch.Tensor:
     """(H, N) gate logits: GATE_GAIN x (head(backbone features) [+ mlp(normalised raw scene features)])."""
@@ -143,21 +152,14 @@ class PointWorldModel(nn.Module):
         if cfg.robot_follow_gate_inputs:
             if not cfg.robot_follow_gate:
                 raise ValueError("robot_follow_gate_inputs: needs robot_follow_gate (it feeds that gate)")
-            # zero last layer: a warm-started gate keeps its old logits until the MLP learns something
-            width = GATE_MLP_HIDDEN
-            self.gate_mlp = nn.Sequential(nn.Linear(ds, width), nn.GELU(), nn.Linear(width, cfg.horizon))
-            nn.init.zeros_(self.gate_mlp[2].weight)
-            nn.init.zeros_(self.gate_mlp[2].bias)
+            self.gate_mlp = _raw_feature_mlp(ds, cfg.horizon)
         if cfg.motion_gate:
             # m = sigmoid(logit) multiplies the head's displacement; a bias of +6 starts it open (99.75 %), so a
             # warm-started model begins within 0.25 % of its old output. Logits as the follow gate's.
             self.motion_head = nn.Linear(c, cfg.horizon)
             nn.init.zeros_(self.motion_head.weight)
             nn.init.constant_(self.motion_head.bias, -GATE_INIT_BIAS / GATE_GAIN)
-            self.motion_mlp = nn.Sequential(nn.Linear(ds, GATE_MLP_HIDDEN), nn.GELU(),
-                                            nn.Linear(GATE_MLP_HIDDEN, cfg.horizon))  # fmt: skip
-            nn.init.zeros_(self.motion_mlp[2].weight)
-            nn.init.zeros_(self.motion_mlp[2].bias)
+            self.motion_mlp = _raw_feature_mlp(ds, cfg.horizon)
         # of the last training forward, for the auxiliary losses (train.loss): 'follow_logit' (H, N) and 'follow'
         # (H, N, 3) with robot_follow_gate, 'motion_logit' (H, N) with motion_gate
         self.gate_aux: dict[str, torch.Tensor] | None = None

@@ -53,13 +53,18 @@ def movement_likelihood(batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
     return torch.sigmoid(cfg.move_kappa * (displacement - cfg.move_tau))
 
 
+def per_clip_normalised(values: torch.Tensor, batch: PackedBatch) -> torch.Tensor:
+    """(H, sum N) non-negative values divided by their clip's total over points and steps (zero in a clip whose
+    total is zero), so every clip with any weight sums to 1."""
+    clip = batch.scene_batch_index()
+    per_clip = torch.zeros(batch.batch_size, dtype=values.dtype, device=values.device)
+    denom = per_clip.index_add_(0, clip, values.sum(0))[clip]  # (sum N,) the clip's total, broadcast over steps
+    return torch.where(denom > 0, values / denom.clamp_min(1e-12), torch.zeros_like(values))
+
+
 def movement_weights(batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
     """(H, sum N) weights w, zero where unsupervised, summing to 1 over each clip with any supervision."""
-    m = movement_likelihood(batch, cfg) * supervision_mask(batch, cfg)
-    clip = batch.scene_batch_index()
-    per_clip = torch.zeros(batch.batch_size, dtype=m.dtype, device=m.device).index_add_(0, clip, m.sum(0))
-    denom = per_clip[clip]  # (sum N,) the clip's total m, broadcast over steps
-    return torch.where(denom > 0, m / denom.clamp_min(1e-12), torch.zeros_like(m))
+    return per_clip_normalised(movement_likelihood(batch, cfg) * supervision_mask(batch, cfg), batch)
 
 
 def sim_log_variance(
@@ -102,10 +107,7 @@ def gate_loss(logit: torch.Tensor, follow: torch.Tensor, batch: PackedBatch, cfg
     still points near a moving robot (m ~ 0.27) teach the gate to stay shut.
     """
     target, eligible = gate_targets(follow, batch, cfg)
-    m = movement_likelihood(batch, cfg) * eligible
-    clip = batch.scene_batch_index()
-    per_clip = torch.zeros(batch.batch_size, dtype=m.dtype, device=m.device).index_add_(0, clip, m.sum(0))
-    w = torch.where(per_clip[clip] > 0, m / per_clip[clip].clamp_min(1e-12), torch.zeros_like(m))
+    w = per_clip_normalised(movement_likelihood(batch, cfg) * eligible, batch)
     bce = F.binary_cross_entropy_with_logits(logit.float(), target, reduction="none")
     return (w * bce).sum() / batch.batch_size
 
@@ -120,14 +122,9 @@ def motion_gate_loss(logit: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -
     """
     mask = supervision_mask(batch, cfg).float()  # (H, sum N)
     moving = ((batch.future_positions - batch.scene_points[None]).norm(dim=-1) > cfg.motion_threshold).float()
-    clip = batch.scene_batch_index()
-    weights = torch.zeros_like(mask)
-    for members in (moving * mask, (1 - moving) * mask):
-        count = torch.zeros(batch.batch_size, dtype=mask.dtype, device=mask.device).index_add_(0, clip, members.sum(0))
-        weights = weights + members / count[clip].clamp_min(1.0)  # members are 0 wherever count is
-    both = torch.zeros(batch.batch_size, dtype=mask.dtype, device=mask.device)
-    both = both.index_add_(0, clip, weights.sum(0))  # 2 where a clip has both classes, 1 where one, 0 where none
-    weights = weights / both[clip].clamp_min(1.0)
+    # each class sums to 1 per clip; normalising their sum again halves both where a clip has both classes
+    per_class = per_clip_normalised(moving * mask, batch) + per_clip_normalised((1 - moving) * mask, batch)
+    weights = per_clip_normalised(per_class, batch)
     bce = F.binary_cross_entropy_with_logits(logit.float(), moving, reduction="none")
     return (weights * bce).sum() / batch.batch_size
 
