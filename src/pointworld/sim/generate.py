@@ -38,6 +38,8 @@ SHARD_PREFIX = "sim"
 CLIPS_PER_SHARD = 16
 PARTS_DIR = "parts"
 """Where the ranks of a split run write their blocks (out/parts/block-BBBBBB/)."""
+BAR_FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_noinv_fmt}]"
+"""Progress bar: rate_noinv is always clips/s (tqdm's default flips to s/clip below one clip per second)."""
 HAS_MOVING_POINTS = 10
 """A clip 'contains moving points' if at least this many of its points move (> MOVING_THRESHOLD)."""
 
@@ -143,10 +145,9 @@ def generate(
         raise ValueError(f"seed: {out} was generated with seed {previous_seed}, not {seed}; use another folder")
     stats = writer.stats.get("generator") or empty_stats()
     pending = [i for i in range(num_clips) if clip_id_for(seed, i) not in stored]
-    # rate_noinv: always clips/s (tqdm's default flips to s/clip below one clip per second).
     bar = tqdm(total=num_clips, initial=num_clips - len(pending), unit="clip", disable=not progress,
                desc="sim generate", dynamic_ncols=True,
-               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_noinv_fmt}]")
+               bar_format=BAR_FORMAT)
     tic = time.perf_counter()
     wall0 = stats["wall_seconds"]
     with writer:
@@ -171,6 +172,11 @@ def num_blocks(num_clips: int) -> int:
     return math.ceil(num_clips / CLIPS_PER_SHARD)
 
 
+def block_clips(block: int, num_clips: int) -> range:
+    """Clip indices of block `block` in a run of num_clips clips."""
+    return range(block * CLIPS_PER_SHARD, min((block + 1) * CLIPS_PER_SHARD, num_clips))
+
+
 def block_folder(out: Path, block: int) -> Path:
     return out / PARTS_DIR / f"block-{block:06d}"
 
@@ -179,7 +185,7 @@ def _generate_rank(out: Path, num_clips: int, seed: int, workers: int, cfg: Clip
                    rank: int, world_size: int) -> dict[str, Any]:
     """Write this rank's blocks (block b: clips b*CLIPS_PER_SHARD.. of the run) into out/parts/block-b/."""
     mine = [b for b in range(num_blocks(num_clips)) if b % world_size == rank]
-    ranges = {b: range(b * CLIPS_PER_SHARD, min((b + 1) * CLIPS_PER_SHARD, num_clips)) for b in mine}
+    ranges = {b: block_clips(b, num_clips) for b in mine}
     writers, stats, pending = {}, {}, []
     for b in mine:
         w = ShardWriter(block_folder(out, b), prefix=SHARD_PREFIX, max_clips_per_shard=CLIPS_PER_SHARD,
@@ -194,7 +200,7 @@ def _generate_rank(out: Path, num_clips: int, seed: int, workers: int, cfg: Clip
     total = sum(len(r) for r in ranges.values())
     bar = tqdm(total=total, initial=total - len(pending), unit="clip", disable=not progress,
                desc=f"sim generate rank {rank}/{world_size}", dynamic_ncols=True,
-               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_noinv_fmt}]")
+               bar_format=BAR_FORMAT)
     tic, last = time.perf_counter(), time.perf_counter()
     try:
         for index, res in _results(seed, pending, workers, cfg):
@@ -218,25 +224,14 @@ def _generate_rank(out: Path, num_clips: int, seed: int, workers: int, cfg: Clip
                 next=f"after every rank has finished: pointworld sim merge --out {out}")
 
 
-def _sum_stats(parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """Add the generator statistics of blocks (counts and seconds add; wall_seconds is the sum of the ranks'
-    busy time, not elapsed time)."""
-    total = empty_stats()
-    for st in parts:
-        for key in ("categories", "behaviours"):
-            for k, v in st[key].items():
-                total[key][k] = total[key].get(k, 0) + v
-        f, g = total["filter"], st["filter"]
-        f["accepted"] += g["accepted"]
-        f["rejected"] += g["rejected"]
-        for k, v in g["rejected_by_reason"].items():
-            f["rejected_by_reason"][k] = f["rejected_by_reason"].get(k, 0) + v
-        for key in ("points", "non_negative"):
-            for k, v in st[key].items():
-                total[key][k] += v
-        for k, v in st["seconds"].items():
-            total["seconds"][k] = total["seconds"].get(k, 0.0) + v
-        total["wall_seconds"] += st["wall_seconds"]
+def _add_counts(total: dict[str, Any], part: dict[str, Any]) -> dict[str, Any]:
+    """total += part over nested dicts of numbers (generator statistics: every leaf is a count or seconds, so
+    blocks add; wall_seconds becomes the sum of the ranks' busy time, not elapsed time). Returns total."""
+    for k, v in part.items():
+        if isinstance(v, dict):
+            _add_counts(total.setdefault(k, {}), v)
+        else:
+            total[k] = total.get(k, 0) + v
     return total
 
 
@@ -267,8 +262,7 @@ def merge_parts(out: str | Path) -> dict[str, Any]:
     nb = num_blocks(num_clips)
     missing = []
     for b in range(nb):
-        want = len(range(b * CLIPS_PER_SHARD, min((b + 1) * CLIPS_PER_SHARD, num_clips)))
-        if b not in manifests or manifests[b]["num_clips"] != want:
+        if b not in manifests or manifests[b]["num_clips"] != len(block_clips(b, num_clips)):
             missing.append(b)
     if missing:
         raise ValueError(f"--out: blocks {missing[:8]}{' ...' if len(missing) > 8 else ''} of {nb} are missing or "
@@ -288,8 +282,10 @@ def merge_parts(out: str | Path) -> dict[str, Any]:
             os.replace(tmp, out / name)
             shards.append(dict(entry, file=name))
             n += 1
-    stats = dict(seed=seed, generator=_sum_stats([manifests[b]["stats"]["generator"] for b in range(nb)]),
-                 merged_blocks=nb)
+    generator = empty_stats()
+    for b in range(nb):
+        _add_counts(generator, manifests[b]["stats"]["generator"])
+    stats = dict(seed=seed, generator=generator, merged_blocks=nb)
     manifest = _build_manifest(SHARD_PREFIX, CLIPS_PER_SHARD, shards, stats)
     atomic_write_text(out / MANIFEST_NAME, json.dumps(manifest, indent=1, allow_nan=False) + "\n")
     manifest["summary"] = summarize(stats["generator"], manifest["num_clips"])
