@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from pointworld.geometry.cameras import project_points_torch
 from pointworld.robots.embodiments import Embodiment
 from pointworld.robots.surface import SurfaceSample, sample_link_surfaces
 from pointworld.types import CameraIntrinsics
@@ -141,13 +142,9 @@ class RobotPixels:
 
 def _project(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor):
     """points (F, P, 3) base frame, T_base_cam (V, 4, 4), K (V, 3, 3) -> u, v, z: (V, F, P) each."""
-    R, t = T_base_cam[:, :3, :3], T_base_cam[:, :3, 3]
-    cam = (points[None] - t[:, None, None, :]) @ R[:, None]  # (V, F, P, 3): rows of Rᵀ (x - t)
-    z = cam[..., 2]
-    zs = z.clamp_min(1e-6)
-    u = K[:, 0, 0, None, None] * cam[..., 0] / zs + K[:, 0, 2, None, None]
-    v = K[:, 1, 1, None, None] * cam[..., 1] / zs + K[:, 1, 2, None, None]
-    return u, v, z
+    uv, z = project_points_torch(points.reshape(-1, 3), K, T_base_cam)  # (V, F P, 2), (V, F P)
+    shape = (T_base_cam.shape[0], *points.shape[:2])
+    return uv[..., 0].reshape(shape), uv[..., 1].reshape(shape), z.reshape(shape)
 
 
 @torch.no_grad()
@@ -194,14 +191,9 @@ def _depth_at(points: torch.Tensor, T_point: torch.Tensor, K: torch.Tensor, dept
     bilinear and nearest-pixel depths agree within cfg.gate)."""
     V, Fn, H, W = depth.shape
     cam_i, frame_i, point_i = idx
-    R, t = T_point[:, :3, :3], T_point[:, :3, 3]  # (K, 3, 3), (K, 3)
-    X = points[frame_i, point_i]  # (K, 3)
-    c = ((X - t)[:, None, :] @ R)[:, 0]  # (K, 3) = Rᵀ (x - t)
-    z = c[:, 2]
-    zs = z.clamp_min(1e-6)
-    Kc = K[cam_i]
-    u = Kc[:, 0, 0] * c[:, 0] / zs + Kc[:, 0, 2]
-    v = Kc[:, 1, 1] * c[:, 1] / zs + Kc[:, 1, 2]
+    # each point through its own pose: K "views" of one point each
+    uv, z = project_points_torch(points[frame_i, point_i][:, None], K[cam_i], T_point)  # (K, 1, 2), (K, 1)
+    u, v, z = uv[:, 0, 0], uv[:, 0, 1], z[:, 0]
     img = cam_i * Fn + frame_i  # (K,) image index in the (V * F) stack
     flat = depth.reshape(-1)
     with torch.no_grad():
