@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import os
 import socket
+import sys
 
 import numpy as np
 import pytest
@@ -150,6 +151,12 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
         Trainer(cfg, out, _mixed_source(), model_cfg=MODEL, progress=False, device="cpu").run()
     finally:
         torch.distributed.destroy_process_group()
+    # Trained and shut down cleanly: leave without the interpreter's teardown, where gloo's threads once aborted
+    # a worker ("terminate called without an active exception", SIGABRT) after its run had finished. A failure
+    # above still raises, and the parent compares what the run wrote.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def test_two_process_ddp_equals_one_process(tmp_path):
