@@ -257,6 +257,10 @@ class ModelConfig:
     """Multiply the head's displacement by a per-point, per-step gate m = sigmoid(logit) read like the follow gate
     (backbone features + raw-feature MLP), trained by an auxiliary BCE on whether the point has moved yet
     (LossConfig.motion_weight): still points, and moving ones before their motion starts, get exactly zero."""
+    robot_token_cell: float = 0.0
+    """Robot points of one clip and step sharing a cell of this edge (metres) enter the backbone as one token, the
+    mean of their raw features (model.robot_tokens); scene features still use every robot point. At the 1.5 cm
+    grid this cuts a clip's 5,500 robot tokens to ~1,900. 0 = one token per robot point (the paper)."""
 
 
 def _stages(depths, channels, heads, patch=256):

@@ -209,7 +209,8 @@ def test_run_preprocess_config_defaults_to_table_1():
 
 @pytest.mark.parametrize("argv", [["--lr", "0"], ["--grad-clip", "-1"], ["--weight-decay", "-0.1"],
                                   ["--warmup-steps", "-1"], ["--voxel-size", "0"], ["--max-scene-points", "0"],
-                                  ["--displacement-scale", "-1"]])
+                                  ["--displacement-scale", "-1"], ["--robot-token-cell", "-0.01"],
+                                  ["--robot-token-cell", "0.02"]])
 def test_train_cli_names_the_bad_flag(shard_dir, tmp_path, capsys, argv):
     code = main(["train", "--model", "gbnd", "--data", str(shard_dir), "--out", str(tmp_path / "r"), *argv])
     assert code == 2

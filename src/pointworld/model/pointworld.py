@@ -27,6 +27,7 @@ from pointworld.data.features import (
 )
 from pointworld.model.encoders import ENCODER_DIMS
 from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
+from pointworld.model.robot_tokens import pool_robot_tokens
 from pointworld.types import PackedBatch
 
 
@@ -92,6 +93,19 @@ def validate_batch(batch: PackedBatch, horizon: int) -> None:
         value = getattr(batch, name)
         if value is not None and not bool(torch.isfinite(value).all()):
             raise ValueError(f"{name}: contains NaN or inf values")
+
+
+def _robot_clip_step(batch: PackedBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    """(T sum R,) clip index and step of every robot point of every step, flattened step-major."""
+    T, r = batch.robot_positions.shape[:2]
+    step = torch.arange(T, device=batch.robot_positions.device).repeat_interleave(r)
+    return batch.robot_batch_index().repeat(T), step
+
+
+def _clip_low(positions: torch.Tensor, clip: torch.Tensor, num_clips: int) -> torch.Tensor:
+    """(B, 3) minimum corner of each clip's points: (M, 3) positions, (M,) clip index."""
+    low = positions.new_full((num_clips, 3), float("inf"))
+    return low.scatter_reduce(0, clip[:, None].expand(-1, 3), positions, "amin")
 
 
 def _raw_feature_mlp(inputs: int, outputs: int) -> nn.Sequential:
@@ -188,15 +202,15 @@ class PointWorldModel(nn.Module):
                 )
         follow = robot_follow_displacements(batch) if cfg.robot_follow_features or cfg.robot_follow_gate else None
         scene_feat, robot_feat = _features(batch, follow if cfg.robot_follow_features else False)
-        T, r = batch.robot_positions.shape[:2]
         n = batch.scene_points.shape[0]
         scene_feat = (scene_feat - self.scene_mean) / self.scene_std
         scene_tok = self.embed_scene(scene_feat, image_feat)
+        robot_feat, robot_clip, robot_step = self.robot_tokens(batch, robot_feat)
         robot_tok = self.robot_norm(self.robot_embed((robot_feat - self.robot_mean) / self.robot_std))
         # the backbone's residual stream in the input's dtype (float32 also under bf16 autocast)
-        tokens = torch.cat([scene_tok, robot_tok.reshape(T * r, -1)]).to(batch.scene_points.dtype)  # (N + T R, C0)
+        tokens = torch.cat([scene_tok, robot_tok]).to(batch.scene_points.dtype)  # (N + P, C0)
 
-        level = self.input_level(batch)
+        level = self.input_level(batch, robot_feat[:, :3], robot_clip, robot_step)
         feat = self.backbone(tokens, level)[:n]  # scene points only
         out = self.head(feat).to(batch.scene_points.dtype).view(n, H, 4)  # float32 outputs (and loss) under autocast
         displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
@@ -213,20 +227,37 @@ class PointWorldModel(nn.Module):
         log_variance = out[..., 3].T.contiguous()  # (H, N)
         return batch.scene_points[None] + displacement, log_variance
 
-    def input_level(self, batch: PackedBatch):
-        """Serialize the joint cloud: scene points, then robot points of steps 0..T-1 (flattened)."""
+    def robot_tokens(
+        self, batch: PackedBatch, robot_feat: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(T, sum R, 17) raw robot features -> the backbone's robot tokens: (P, 17) raw features, (P,) clip,
+        (P,) step; every robot point of every step (P = T sum R, step-major), or with cfg.robot_token_cell
+        the means over (clip, step, cell) (model.robot_tokens)."""
+        T, r = robot_feat.shape[:2]
+        clip, step = _robot_clip_step(batch)
+        robot_feat = robot_feat.reshape(T * r, -1)
+        if not self.cfg.robot_token_cell:
+            return robot_feat, clip, step
+        positions = torch.cat([batch.scene_points, batch.robot_positions.reshape(T * r, 3)])
+        low = _clip_low(positions, torch.cat([batch.scene_batch_index(), clip]), batch.batch_size)
+        return pool_robot_tokens(robot_feat, clip, step, low, self.cfg.robot_token_cell)
+
+    def input_level(self, batch: PackedBatch, robot_positions: torch.Tensor | None = None,
+                    robot_clip: torch.Tensor | None = None, robot_step: torch.Tensor | None = None):
+        """Serialize the joint cloud: scene points, then the robot tokens: (P, 3) positions, (P,) clip and step
+        (default: every robot point of steps 0..T-1, flattened step-major)."""
         cfg = self.cfg
-        T, r = batch.robot_positions.shape[:2]
+        if robot_positions is None:
+            robot_positions = batch.robot_positions.reshape(-1, 3)
+            robot_clip, robot_step = _robot_clip_step(batch)
         num_clips = batch.batch_size
-        positions = torch.cat([batch.scene_points, batch.robot_positions.reshape(T * r, 3)])  # (M, 3)
-        clip = torch.cat([batch.scene_batch_index(), batch.robot_batch_index().repeat(T)])  # (M,)
-        low = positions.new_full((num_clips, 3), float("inf"))
-        low = low.scatter_reduce(0, clip[:, None].expand(-1, 3), positions, "amin")
+        positions = torch.cat([batch.scene_points, robot_positions.to(batch.scene_points.dtype)])  # (M, 3)
+        clip = torch.cat([batch.scene_batch_index(), robot_clip])  # (M,)
+        low = _clip_low(positions, clip, num_clips)
         grid = torch.floor((positions - low[clip]) / cfg.grid_size).long()
         # Points sharing a voxel are ordered by what they are (scene, or robot at step t), then by
         # where exactly they are: both are properties of the point, not of its index.
-        kind = torch.cat([positions.new_zeros(batch.scene_points.shape[0], dtype=torch.int64),
-                          torch.arange(1, T + 1, device=positions.device).repeat_interleave(r)])  # fmt: skip
+        kind = torch.cat([positions.new_zeros(batch.scene_points.shape[0], dtype=torch.int64), robot_step + 1])
         within = (positions.double() - low[clip].double()) @ torch.tensor(
             [1.0, 1.6180339887, 2.7182818284], dtype=torch.float64, device=positions.device
         )

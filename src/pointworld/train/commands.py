@@ -84,6 +84,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="PointWorld: multiply the head's displacement by a learned 'has it moved yet' gate")
     p.add_argument("--motion-loss-weight", type=float, default=LossConfig().motion_weight,
                    help="weight of the motion gate's auxiliary BCE (needs --motion-gate); 0 = off")
+    p.add_argument("--robot-token-cell", type=float, default=0.0,
+                   help="PointWorld: robot points of one step sharing a cell of this edge (metres) become one "
+                        "backbone token (e.g. 0.015, the grid); 0 = one token per robot point")
     p.add_argument("--init-from", default=None,
                    help="warm start a fresh run from this checkpoint (file or run folder); see train.warm_start")
     p.add_argument("--no-augment", action="store_true", help="disable Table 1 augmentations")
@@ -138,6 +141,8 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         raise ValueError(f"--motion-loss-weight: must be non-negative, got {args.motion_loss_weight}")
     if args.motion_loss_weight > 0 and not args.motion_gate:
         raise ValueError("--motion-loss-weight: the motion loss needs --motion-gate")
+    if not args.robot_token_cell >= 0:
+        raise ValueError(f"--robot-token-cell: must be a non-negative length in metres, got {args.robot_token_cell}")
     if args.robot_follow_gate_inputs and not args.robot_follow_gate:
         raise ValueError("--robot-follow-gate-inputs: feeds the gate, so it needs --robot-follow-gate")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
@@ -186,17 +191,17 @@ def run_train(args: argparse.Namespace) -> int:
             raise ValueError("--gbnd-hidden/--gbnd-rounds: must be at least 1")
         model_cfg = GBNDConfig(hidden=args.gbnd_hidden, rounds=args.gbnd_rounds,
                                horizon=horizon if cfg.rollout == "chunked" else 1)
-    if args.robot_follow_features or args.robot_follow_gate or args.motion_gate:
+    if args.robot_follow_features or args.robot_follow_gate or args.motion_gate or args.robot_token_cell:
         if cfg.model != "pointworld":
-            raise ValueError("--robot-follow-features/--robot-follow-gate/--motion-gate: only the pointworld model "
-                             "takes them")
+            raise ValueError("--robot-follow-features/--robot-follow-gate/--motion-gate/--robot-token-cell: only "
+                             "the pointworld model takes them")
         from pointworld.model.registry import default_model_config
 
         base = default_model_config("pointworld", cfg.preset, horizon if cfg.rollout == "chunked" else 1)
         model_cfg = dataclasses.replace(base, robot_follow_features=args.robot_follow_features,
                                         robot_follow_gate=args.robot_follow_gate,
                                         robot_follow_gate_inputs=args.robot_follow_gate_inputs,
-                                        motion_gate=args.motion_gate)
+                                        motion_gate=args.motion_gate, robot_token_cell=args.robot_token_cell)
     if args.init_from and not Path(args.init_from).exists():
         raise FileNotFoundError(f"--init-from: no such checkpoint file or run folder {args.init_from}")
     trainer = Trainer(cfg, args.out, sources, eval_clips=eval_clips, model_cfg=model_cfg, horizon=horizon,
