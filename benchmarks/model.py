@@ -16,6 +16,7 @@ matmul is timed in the same run as the reference. Robot points: R per step for a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -81,7 +82,8 @@ def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon
     return FlowClip(scene=scene, robot=robot, domain="sim", clip_id="bench")
 
 
-def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats: int, precision: str) -> dict:
+def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats: int, precision: str,
+             robot_token_cell: float = 0.0) -> dict:
     """One forward case, measured in this process."""
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -92,7 +94,7 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
 
     torch.manual_seed(0)
     dev = torch.device(device)
-    cfg = model_preset(preset)
+    cfg = dataclasses.replace(model_preset(preset), robot_token_cell=robot_token_cell)
     wm = WorldModel(PointWorldModel(cfg), device=dev, precision=precision)
     batch = collate_clips([make_clip(np.random.default_rng(0), num_points, num_robot, cfg.horizon)]).to(dev)
     # Baseline before the first forward: the allocator keeps freed pages, so a later baseline would
@@ -113,7 +115,8 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
         resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0  # fmt: skip
     med = statistics.median(times)
     return {
-        "preset": preset, "precision": precision, "params": count_parameters(wm.model), "scene_points": num_points,
+        "preset": preset, "precision": precision, "robot_token_cell": robot_token_cell,
+        "params": count_parameters(wm.model), "scene_points": num_points,
         "robot_points": num_robot * (cfg.horizon + 1), "latency_ms_median": 1e3 * med,
         "latency_ms_min": 1e3 * min(times), "features_ms_median": 1e3 * statistics.median(feature_times),
         "peak_memory_mb": peak / 2**20, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
@@ -121,20 +124,18 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
 
 
 def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], device: str, precision: str,
-                max_batch: int, repeats: int = 1) -> list[dict]:  # fmt: skip
+                max_batch: int, repeats: int = 1, robot_token_cell: float = 0.0) -> list[dict]:  # fmt: skip
     """Throughput of WorldModel.predict with K candidate robot motions for one scene (max_batch per forward).
 
     Wall and process CPU seconds (the median of `repeats` calls after a warm-up call with the same K), each
     also in units of a 2048^3 float32 matmul timed right before.
     """
-    import dataclasses
-
     from pointworld.config import model_preset
     from pointworld.model.inference import WorldModel
     from pointworld.model.pointworld import PointWorldModel
 
     torch.manual_seed(0)
-    cfg = model_preset(preset)
+    cfg = dataclasses.replace(model_preset(preset), robot_token_cell=robot_token_cell)
     clip = make_clip(np.random.default_rng(1), num_points, num_robot, cfg.horizon)
     rows = []
     wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch)
@@ -151,7 +152,8 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
             cpu.append(time.process_time() - c)
         dt, dc = statistics.median(wall), statistics.median(cpu)
         rows.append({
-            "preset": preset, "precision": precision, "K": k, "max_batch": max_batch, "scene_points": num_points,
+            "preset": preset, "precision": precision, "robot_token_cell": robot_token_cell, "K": k,
+            "max_batch": max_batch, "scene_points": num_points,
             "robot_points_per_step": num_robot, "seconds": dt, "cpu_seconds": dc, "candidates_per_s": k / dt,
             "candidates_per_cpu_s": k / dc, "matmul_fp32_s": mm, "units_per_candidate": dt / k / mm,
         })  # fmt: skip
@@ -175,6 +177,8 @@ def main() -> None:
     ap.add_argument("--precision", default="fp32", help="fp32, bf16 or auto (pointworld.model.precision)")
     ap.add_argument("--bf16", action="store_true", help="same as --precision bf16")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--robot-token-cell", type=float, default=0.0,
+                    help="ModelConfig.robot_token_cell of the benchmarked model (0 = one token per robot point)")
     ap.add_argument(
         "--threads", type=int, default=1, help="torch threads (1 by default: on a shared 2-core machine, "
         "2 OpenMP threads oversubscribe the cores and small ops slow down ~10x)"
@@ -187,7 +191,8 @@ def main() -> None:
     precision = resolve_precision("bf16" if args.bf16 else args.precision, args.device)
     if args.case:
         preset, n = args.case.split(":")
-        print(json.dumps(run_case(preset, int(n), args.robot_points, args.device, args.repeats, precision)))
+        print(json.dumps(run_case(preset, int(n), args.robot_points, args.device, args.repeats, precision,
+                                  args.robot_token_cell)))
         return
     result = {
         "device": args.device,
@@ -201,7 +206,8 @@ def main() -> None:
     for preset in ([] if args.skip_forward else args.presets.split(",")):
         for n in args.points.split(","):
             cmd = [sys.executable, __file__, "--case", f"{preset}:{n}", "--robot-points", str(args.robot_points),
-                   "--device", args.device, "--repeats", str(args.repeats), "--threads", str(args.threads)]  # fmt: skip
+                   "--device", args.device, "--repeats", str(args.repeats), "--threads", str(args.threads),
+                   "--robot-token-cell", str(args.robot_token_cell)]  # fmt: skip
             cmd += ["--precision", precision]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             row = json.loads(out.strip().splitlines()[-1])
@@ -210,7 +216,8 @@ def main() -> None:
             print(f"{preset} N={n}: {row['latency_ms_median']:.0f} ms", file=sys.stderr)
     ks = [int(k) for k in args.ks.split(",") if k]
     result["batched_k"] = run_batched(args.batched_preset, args.batched_points, args.robot_points, ks,
-                                      args.device, precision, args.max_batch, args.batched_repeats)  # fmt: skip
+                                      args.device, precision, args.max_batch, args.batched_repeats,
+                                      args.robot_token_cell)  # fmt: skip
     # matmul again at the end: the machine is shared, so the reference brackets the run
     result["matmul_2048_gflops_per_s_end"] = matmul_gflops(torch.device(args.device))
     json.dump(result, sys.stdout, indent=1)
