@@ -84,6 +84,10 @@ class LossConfig:
     the nearest robot point's motion the ground truth follows (train.loss.gate_loss). 0 = off (the paper's loss)."""
     gate_min_motion: float = 0.005
     """Gate loss: only point-steps whose nearest robot point moved at least this far (metres) are supervised."""
+    gate_balanced: bool = False
+    """Gate loss: per clip, the follow share c and its complement 1 - c each carry half the weight, so the few carried
+    points are not outvoted by the ~100x more still points near a moving robot (which held stage 3's gate at
+    ~0.8 where c ~ 0.97). False = every eligible point-step weighted by its movement likelihood alone."""
     motion_weight: float = 0.0
     """Weight of the auxiliary motion-gate loss (ModelConfig.motion_gate): class-balanced BCE of the gate against
     'has moved more than motion_threshold by this step' (train.loss.motion_gate_loss). 0 = off."""

@@ -156,6 +156,27 @@ def test_gate_loss_equals_hand_computed_value(rng):
     assert loss.item() == pytest.approx(0.5 * gate, rel=1e-5)  # the Huber term is 0 here (exact prediction)
 
 
+def test_balanced_gate_loss_halves_the_followed_and_the_not_followed_weight(rng):
+    cfg = LossConfig(gate_weight=1.0, gate_balanced=True)
+    # point 0 follows half of its robot point's 3 cm motion (share 0.5), point 1 stays while its robot point moves
+    clip = _two_point_clip(rng, [[0.015, 0, 0], [1.0, 0, 0]], [True, True])
+    batch = collate_clips([clip])
+    follow = torch.tensor([[[0.03, 0, 0], [0.0, 0.02, 0]]])
+    logit = torch.tensor([[0.4, -1.0]])
+    _, parts = pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, cfg,
+                               gate_aux={"follow_logit": logit, "follow": follow})  # fmt: skip
+    m = [_sigmoid(100 * (0.015 - 0.01)), _sigmoid(100 * (0.0 - 0.01))]
+    # followed class: m c = (0.5 m0, 0) -> (1, 0); not followed: m (1 - c) = (0.5 m0, m1), normalised; then halved
+    negative = [0.5 * m[0] / (0.5 * m[0] + m[1]), m[1] / (0.5 * m[0] + m[1])]
+    w = [0.5 * (1 + negative[0]), 0.5 * negative[1]]
+    bce = [-(0.5 * math.log(_sigmoid(0.4)) + 0.5 * math.log(1 - _sigmoid(0.4))), -math.log(1 - _sigmoid(-1.0))]
+    assert parts["gate"] == pytest.approx(w[0] * bce[0] + w[1] * bce[1], rel=1e-5)
+    unbalanced = dataclasses.replace(cfg, gate_balanced=False)
+    _, parts = pointworld_loss(batch.future_positions.clone(), torch.zeros(1, 2), batch, unbalanced,
+                               gate_aux={"follow_logit": logit, "follow": follow})  # fmt: skip
+    assert parts["gate"] == pytest.approx((m[0] * bce[0] + m[1] * bce[1]) / sum(m), rel=1e-5)
+
+
 def test_gate_loss_skips_still_robot_points_and_clamps_the_share(rng):
     from pointworld.train.loss import gate_targets
 

@@ -80,6 +80,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gate-loss-weight", type=float, default=LossConfig().gate_weight,
                    help="weight of the auxiliary gate loss (BCE against the share of the robot's motion the "
                         "ground truth follows; needs --robot-follow-gate); 0 = off")
+    p.add_argument("--gate-balanced", action="store_true",
+                   help="gate loss: the followed and the not-followed share each carry half of a clip's weight "
+                        "(needs --gate-loss-weight > 0)")
     p.add_argument("--motion-gate", action="store_true",
                    help="PointWorld: multiply the head's displacement by a learned 'has it moved yet' gate")
     p.add_argument("--motion-loss-weight", type=float, default=LossConfig().motion_weight,
@@ -137,6 +140,8 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         raise ValueError(f"--gate-loss-weight: must be non-negative, got {args.gate_loss_weight}")
     if args.gate_loss_weight > 0 and not args.robot_follow_gate:
         raise ValueError("--gate-loss-weight: the gate loss needs --robot-follow-gate")
+    if args.gate_balanced and not args.gate_loss_weight > 0:
+        raise ValueError("--gate-balanced: weights the gate loss, so it needs --gate-loss-weight > 0")
     if not args.motion_loss_weight >= 0:
         raise ValueError(f"--motion-loss-weight: must be non-negative, got {args.motion_loss_weight}")
     if args.motion_loss_weight > 0 and not args.motion_gate:
@@ -157,7 +162,8 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
         displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
         max_scene_points=args.max_scene_points, init_from=args.init_from,
-        loss=LossConfig(gate_weight=args.gate_loss_weight, motion_weight=args.motion_loss_weight),
+        loss=LossConfig(gate_weight=args.gate_loss_weight, gate_balanced=args.gate_balanced,
+                        motion_weight=args.motion_loss_weight),
     )
 
 

@@ -99,15 +99,26 @@ def gate_targets(follow: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -> t
     return share.clamp(0.0, 1.0), eligible
 
 
+def _balanced(positive: torch.Tensor, negative: torch.Tensor, batch: PackedBatch) -> torch.Tensor:
+    """(H, sum N) weights from two non-negative (H, sum N) class weightings: each class sums to 1 per clip, and
+    normalising their sum again halves both where a clip has both classes (all weight to one class otherwise)."""
+    return per_clip_normalised(per_clip_normalised(positive, batch) + per_clip_normalised(negative, batch), batch)
+
+
 def gate_loss(logit: torch.Tensor, follow: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -> torch.Tensor:
     """Auxiliary gate loss: Σ_clips Σ_{k,i} w BCE(σ(logit), c) / B, with c, eligibility from gate_targets.
 
     logit: (H, sum N) gate logits (the gate is σ(logit)); w is the movement likelihood m restricted to eligible
     point-steps and normalised to sum 1 per clip, so moving points dominate as in the main loss, while the many
-    still points near a moving robot (m ~ 0.27) teach the gate to stay shut.
+    still points near a moving robot (m ~ 0.27) teach the gate to stay shut. With cfg.gate_balanced the weights
+    m c and m (1 - c) are normalised per clip apart and halved, as the motion gate's two classes are.
     """
     target, eligible = gate_targets(follow, batch, cfg)
-    w = per_clip_normalised(movement_likelihood(batch, cfg) * eligible, batch)
+    m = movement_likelihood(batch, cfg) * eligible
+    if cfg.gate_balanced:
+        w = _balanced(m * target, m * (1 - target), batch)
+    else:
+        w = per_clip_normalised(m, batch)
     bce = F.binary_cross_entropy_with_logits(logit.float(), target, reduction="none")
     return (w * bce).sum() / batch.batch_size
 
@@ -122,9 +133,7 @@ def motion_gate_loss(logit: torch.Tensor, batch: PackedBatch, cfg: LossConfig) -
     """
     mask = supervision_mask(batch, cfg).float()  # (H, sum N)
     moving = ((batch.future_positions - batch.scene_points[None]).norm(dim=-1) > cfg.motion_threshold).float()
-    # each class sums to 1 per clip; normalising their sum again halves both where a clip has both classes
-    per_class = per_clip_normalised(moving * mask, batch) + per_clip_normalised((1 - moving) * mask, batch)
-    weights = per_clip_normalised(per_class, batch)
+    weights = _balanced(moving * mask, (1 - moving) * mask, batch)
     bce = F.binary_cross_entropy_with_logits(logit.float(), moving, reduction="none")
     return (weights * bce).sum() / batch.batch_size
 
