@@ -82,6 +82,11 @@ def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon
     return FlowClip(scene=scene, robot=robot, domain="sim", clip_id="bench")
 
 
+def _with_token_cell(cfg, robot_token_cell: float):
+    """The preset with ModelConfig.robot_token_cell set; left alone at 0, so an older tree without the field runs."""
+    return dataclasses.replace(cfg, robot_token_cell=robot_token_cell) if robot_token_cell else cfg
+
+
 def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats: int, precision: str,
              robot_token_cell: float = 0.0) -> dict:
     """One forward case, measured in this process."""
@@ -94,7 +99,7 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
 
     torch.manual_seed(0)
     dev = torch.device(device)
-    cfg = dataclasses.replace(model_preset(preset), robot_token_cell=robot_token_cell)
+    cfg = _with_token_cell(model_preset(preset), robot_token_cell)
     wm = WorldModel(PointWorldModel(cfg), device=dev, precision=precision)
     batch = collate_clips([make_clip(np.random.default_rng(0), num_points, num_robot, cfg.horizon)]).to(dev)
     # Baseline before the first forward: the allocator keeps freed pages, so a later baseline would
@@ -135,7 +140,7 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
     from pointworld.model.pointworld import PointWorldModel
 
     torch.manual_seed(0)
-    cfg = dataclasses.replace(model_preset(preset), robot_token_cell=robot_token_cell)
+    cfg = _with_token_cell(model_preset(preset), robot_token_cell)
     clip = make_clip(np.random.default_rng(1), num_points, num_robot, cfg.horizon)
     rows = []
     wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch)

@@ -5,6 +5,8 @@
         planning --ks 16,64,256 --precision bf16
     .venv/bin/python benchmarks/side_by_side.py --trees base=/tmp/base/src new=src --rounds 3 \
         training --data /work/runs/data/train_s1 /work/runs/data/train_s4 --steps 22
+    .venv/bin/python benchmarks/side_by_side.py --trees base=/tmp/base/src new=src \
+        --tree-args new='--robot-token-cell 0.03' --rounds 3 planning --ks 16,64,256
 
 Each round runs every tree once, one after the other, as a subprocess with PYTHONPATH=<tree> (the benchmark
 scripts are this checkout's: benchmarks/model.py for planning, benchmarks/train_step.py for training), so a
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import statistics
 import subprocess
 import sys
@@ -40,6 +43,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trees", nargs="+", required=True, help="NAME=PATH of each tree's src folder")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--tree-args", nargs="+", default=[], metavar="NAME=ARGS",
+                    help="more arguments for one tree's benchmark command, e.g. new='--robot-token-cell 0.03' "
+                         "(so each tree runs its own recipe)")
     sub = ap.add_subparsers(dest="case", required=True)
     p = sub.add_parser("planning", help="benchmarks/model.py batched-K throughput")
     p.add_argument("--ks", default="16,64,256")
@@ -55,6 +61,10 @@ def main() -> None:
     t.add_argument("--extra", nargs=argparse.REMAINDER, default=[])
     args = ap.parse_args()
     trees = dict(item.split("=", 1) for item in args.trees)
+    tree_args = {name: shlex.split(extra) for name, extra in (item.split("=", 1) for item in args.tree_args)}
+    for name in tree_args:
+        if name not in trees:
+            raise SystemExit(f"--tree-args {name}=...: no tree named {name} in --trees")
     for name, path in trees.items():
         if not (Path(path) / "pointworld" / "__init__.py").is_file():
             raise SystemExit(f"--trees {name}={path}: no pointworld package there (give the tree's src folder)")
@@ -65,12 +75,14 @@ def main() -> None:
                 cmd = [sys.executable, str(HERE / "model.py"), "--skip-forward", "--precision", args.precision,
                        "--ks", args.ks, "--max-batch", str(args.max_batch), "--batched-points", str(args.points),
                        "--robot-points", str(args.robot_points), "--batched-repeats", str(args.repeats)]  # fmt: skip
-                result = _run(path, cmd)
+                result = _run(path, cmd + tree_args.get(name, []))
                 for row in result["batched_k"]:
                     rows.append(dict(row, tree=name, round=r, key=f"K={row['K']}", rate=row["candidates_per_cpu_s"]))
             else:
                 cmd = [sys.executable, str(HERE / "train_step.py"), "--data", *args.data, "--steps", str(args.steps),
-                       "--out", f"{args.out}_{name}"] + (["--extra", *args.extra] if args.extra else [])  # fmt: skip
+                       "--out", f"{args.out}_{name}"]  # fmt: skip
+                extra = args.extra + tree_args.get(name, [])
+                cmd += ["--extra", *extra] if extra else []
                 row = _run(path, cmd)
                 rows.append(dict(row, tree=name, round=r, key="train", rate=row["clips_per_cpu_s"]))
             print(f"round {r} {name}: " + ", ".join(f"{x['key']} {x['rate']:.2f}" for x in rows if x["tree"] == name
