@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pointworld.annotate.depth import StereoConfig, sanitize_depth, stereo_depth, texture_energy
+from pointworld.annotate.depth import StereoConfig, sanitize_depth, stereo_depth
 from pointworld.types import CameraIntrinsics
 from tests.annotate.helpers import texture
 
@@ -43,21 +43,3 @@ def test_bad_pair():
         stereo_depth(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 12, 3), np.uint8), intr, 0.1)
     with pytest.raises(ValueError, match="baseline"):
         stereo_depth(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 10, 3), np.uint8), intr, 0.0)
-
-
-def test_min_texture_drops_matches_on_a_textureless_region():
-    """A textured plane whose right half is flat grey: SGBM's smoothness fills part of the flat half with the
-    neighbouring disparity; min_texture leaves only pixels with something to match."""
-    h, w, f, b, disparity = 60, 160, 120.0, 0.12, 12
-    wide = texture(np.random.default_rng(1), h, w + 40)
-    wide[:, 100:] = 128
-    left, right = wide[:, 20 : 20 + w], wide[:, 20 + disparity : 20 + disparity + w]
-    intr = CameraIntrinsics(f, f, (w - 1) / 2, (h - 1) / 2, w, h)
-    tex = texture_energy(left, 5)
-    assert tex[:, 90:].max() == 0 and np.median(tex[:, 40:70]) > 10
-    _, plain = stereo_depth(left, right, intr, b, StereoConfig(num_disparities=32))
-    depth, valid = stereo_depth(left, right, intr, b, StereoConfig(num_disparities=32, min_texture=3.0))
-    assert plain[:, 90:].mean() > 0.2  # SGBM reports matches where there is no texture
-    assert not valid[:, 90:].any()
-    assert valid[5:-5, 40:70].mean() > 0.9  # the textured part is untouched
-    np.testing.assert_allclose(depth[valid], (f * b / disparity), rtol=0.05)

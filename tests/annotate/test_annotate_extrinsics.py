@@ -7,7 +7,6 @@ import torch
 from pointworld.annotate.extrinsics import (
     RefineConfig,
     init_from_wrist_chain,
-    observed_edge_distance,
     pose_error,
     refine_extrinsics,
     robot_points_base,
@@ -91,46 +90,6 @@ def test_gauss_newton_ignores_an_occluder_in_front_of_the_robot():
     res = refine_extrinsics(T_init, [intr], occluded, pts, cfg)
     mm, deg = pose_error(res.T_base_cam[0], T_true[0])
     assert mm < 2.0 and deg < 0.3, (mm, deg)
-
-
-def test_observed_edge_distance_hand_case():
-    """A 10 x 10 patch at 1 m on an invalid background, with a 1 cm step inside it (below the jump): the edge
-    is the patch's outer ring only; distances grow by one pixel per pixel away from it, inside and out."""
-    d = np.zeros((1, 1, 30, 30), np.float32)
-    d[..., 10:20, 10:20] = 1.0
-    d[..., 10:20, 15:20] = 1.01
-    dist = observed_edge_distance(torch.as_tensor(d), jump=0.03)[0, 0].numpy()
-    assert dist[10, 12] == 0 and dist[19, 17] == 0  # ring pixels (a neighbour is invalid)
-    assert dist[12, 14] == pytest.approx(2.0, abs=0.05) and dist[12, 15] == pytest.approx(2.0, abs=0.05)
-    assert dist[14, 5] == pytest.approx(5.0, abs=0.05)  # background, 5 px left of the ring
-    d[..., 10:20, 15:20] = 1.1  # now a 10 cm step: its near side (column 14) is an edge too
-    dist = observed_edge_distance(torch.as_tensor(d), jump=0.03)[0, 0].numpy()
-    assert dist[14, 14] == 0 and dist[14, 15] > 0
-
-
-def test_silhouette_term_recovers_a_perturbation_through_a_fattened_silhouette():
-    """Exact robot depth whose silhouette spills 2 px onto the (invalid) background, as SGBM's foreground
-    fattening does; the robot's outer 2 px are left out of the depth term (interior=2) and the silhouette
-    term, offset by the 2 px, places the boundary."""
-    import cv2
-
-    emb = get_embodiment("droid_panda_2f85")
-    intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
-    T_true = np.stack([_camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25]), _camera([0.45, -0.75, 0.55], [0.45, 0.0, 0.25])])
-    q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8], [0.4, 0.1, -0.2, -1.9, 0.1, 2.1, 0.3],
-                  [-0.4, 0.3, 0.2, -1.7, -0.2, 2.2, 1.2]])
-    qpos = emb.full_qpos(q, np.ones((3, 1)))
-    depth = np.stack([[robot_ray_depth(emb, qq, intr, T) for qq in qpos] for T in T_true]).astype(np.float32)
-    near = np.stack([[cv2.erode(np.where(x > 0, x, 1e3).astype(np.float32), np.ones((5, 5), np.uint8))
-                      for x in dd] for dd in depth])
-    fat = np.where(depth > 0, depth, np.where(near < 1e3, near, 0.0)).astype(np.float32)
-    T_init = np.stack([_perturb(T, 25.0, 2.0, s) for s, T in enumerate(T_true)])
-    cfg = RefineConfig(min_pixels=300, robot_points=12000, silhouette_weight=1.0, silhouette_offset=2.0, interior=2)
-    pts = robot_points_base(emb, robot_surface(emb, cfg.robot_points), qpos)
-    res = refine_extrinsics(T_init, [intr, intr], fat, pts, cfg)
-    for v in range(2):
-        mm, deg = pose_error(res.T_base_cam[v], T_true[v])
-        assert mm < 1.0 and deg < 0.15, (v, mm, deg)
 
 
 def test_refinement_rejects_a_bad_solver_and_visibility_period():

@@ -38,11 +38,6 @@ class StereoConfig:
     """Largest left-right disparity disagreement (pixels)."""
     max_depth: float = TRUSTED_RANGE[1]
     """Depth beyond this (m) is invalid (A.5.1)."""
-    min_texture: float = 0.0
-    """Pixels whose left-image texture (mean |horizontal Sobel| of the grey image over the matching window,
-    grey levels) is below this are invalid: with nothing to match, SGBM's smoothness term fills them by
-    propagating a neighbour's disparity, and on a textureless background next to the robot that smears the
-    robot's depth several pixels outward, which biases the extrinsic refinement. 0 keeps every match."""
 
 
 def _matcher(cfg: StereoConfig) -> cv2.StereoSGBM:
@@ -69,13 +64,6 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: StereoConfig | None
     return disp.astype(np.float32) / 16.0
 
 
-def texture_energy(image: np.ndarray, block_size: int) -> np.ndarray:
-    """(H, W) float32 mean |d/dx| (3x3 Sobel, grey levels) of an (H, W, 3) uint8 image over block_size^2
-    windows: how much a horizontal matcher has to work with at each pixel."""
-    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    return cv2.blur(np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)), (block_size, block_size))
-
-
 def disparity_to_depth(disparity: np.ndarray, intrinsics: CameraIntrinsics, baseline: float,
                        max_depth: float = TRUSTED_RANGE[1]) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 metres (0 = invalid) and validity (H, W) bool from a disparity map."""
@@ -100,7 +88,4 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, intrinsics: CameraIntrinsi
     cfg = cfg or StereoConfig()
     if not baseline > 0:
         raise ValueError(f"baseline: expected a positive stereo baseline in metres, got {baseline}")
-    disp = sgbm_disparity(left, right, cfg)
-    if cfg.min_texture > 0:
-        disp = np.where(texture_energy(left, cfg.block_size) >= cfg.min_texture, disp, 0.0).astype(np.float32)
-    return disparity_to_depth(disp, intrinsics, baseline, cfg.max_depth)
+    return disparity_to_depth(sgbm_disparity(left, right, cfg), intrinsics, baseline, cfg.max_depth)

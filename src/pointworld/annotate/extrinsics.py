@@ -81,20 +81,6 @@ class RefineConfig:
     (across a depth edge the image gradient is a step, not a slope, and would swamp the normal equations)."""
     irls_eps: float = 0.002
     """IRLS weight 1 / max(|r|, eps) (m): residuals below eps weigh as if eps (a smoothed L1)."""
-    silhouette_weight: float = 0.0
-    """Gauss-Newton: weight of a silhouette term added to the depth L1. Robot points on the rendered
-    silhouette (no robot 2 px away on the hole-filled z-buffer) should lie on an observed depth edge (see
-    observed_edge_distance); the residual is the distance (pixels,
-    to metres at the point's depth) from the projection to the nearest observed edge, L1 as well. It constrains
-    the lateral translation-rotation direction that depth residuals on a compact robot hardly see.
-    0 = off."""
-    silhouette_offset: float = 2.5
-    """Pixels by which the observed edge lies outside the true silhouette (SGBM's foreground fattening, about
-    half the matching window: the median at the true pose was 2.6-2.8 px on episode 232's textured pixels);
-    the residual is distance - offset, so a uniform fattening does not drag the silhouette outward."""
-    silhouette_cap: float = 3.0
-    """Silhouette distances beyond this (pixels) get no weight (no observed edge there: the background is
-    close behind the robot, or SGBM left a hole); truncated at the cap in the step test."""
     visibility_every: int = 10
     """Steps between z-buffer passes: which robot points supervise is decided on the whole sample every
     this many steps and kept in between (a step moves a camera by under a millimetre, so the visible set
@@ -169,15 +155,6 @@ def visible_robot_points(points: torch.Tensor, T_base_cam: torch.Tensor, K: torc
 
     points: (F, P, 3) base frame; T_base_cam: (V, 4, 4); K: (V, 3, 3); depth: (V, F, H, W) observed, 0 = invalid.
     """
-    return _visible(points, T_base_cam, K, depth, cfg)[0]
-
-
-def _visible(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
-             cfg: RefineConfig, silhouette: bool = False
-             ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor] | None]:
-    """visible_robot_points (and None); with silhouette=True, also the nearest points on the rendered
-    silhouette whatever their observed depth, and (sil, depth_ok) (K,) bool flags: on the silhouette;
-    supervises the depth term (trusted, interior)."""
     V, Fn, H, W = depth.shape
     u, v, z = _project(points, T_base_cam, K)
     ui, vi = torch.round(u).long(), torch.round(v).long()
@@ -193,24 +170,17 @@ def _visible(points: torch.Tensor, T_base_cam: torch.Tensor, K: torch.Tensor, de
     zimg = torch.where(torch.isinf(zimg), torch.full_like(zimg, 1e6), zimg)
     zmin = -F.max_pool2d(-zimg, 3, stride=1, padding=1)
     nearest = inside & (zk <= zbuf[pix] + 1e-9) & (zk <= zmin.reshape(-1)[pix] + cfg.zbuffer_tol)
-    inner = torch.ones_like(nearest)
     if cfg.interior > 0:
         k = 2 * cfg.interior + 1
         # on the hole-filled z-buffer (points are samples: the raw one has gaps inside the silhouette)
         zlo = -F.max_pool2d(-zmin, k, stride=1, padding=cfg.interior)
         zhi = F.max_pool2d(zmin, k, stride=1, padding=cfg.interior)
         flat = (zhi - zlo).reshape(-1)[pix]
-        inner = flat < cfg.interior_jump  # no silhouette (1e6) or depth edge in the window
+        nearest &= flat < cfg.interior_jump  # no silhouette (1e6) or depth edge in the window
     obs_near = depth.reshape(-1)[pix]
     lo, hi = cfg.trusted_depth
-    keep = nearest & inner & (obs_near >= lo) & (obs_near <= hi)
-    if silhouette:
-        # on the hole-filled z-buffer (the raw one has gaps between samples inside the silhouette), which
-        # reaches 1 px beyond the robot: a silhouette pixel has a robot-free one 2 px away
-        sil = nearest & (F.max_pool2d(zmin, 5, stride=1, padding=2).reshape(-1)[pix] > 1e5)
-        idx = (keep | sil).nonzero(as_tuple=True)
-        return idx, (sil[idx], keep[idx])
-    return keep.nonzero(as_tuple=True), None
+    keep = nearest & (obs_near >= lo) & (obs_near <= hi)
+    return keep.nonzero(as_tuple=True)
 
 
 def _depth_at(points: torch.Tensor, T_point: torch.Tensor, K: torch.Tensor, depth: torch.Tensor,
@@ -368,49 +338,6 @@ def _truncated_l1(obs: torch.Tensor, z: torch.Tensor, ok: torch.Tensor, gate: fl
     return float(torch.where(ok, (obs - z).abs().clamp_max(gate), torch.full_like(z, gate)).mean())
 
 
-def observed_edge_distance(depth: torch.Tensor, jump: float) -> torch.Tensor:
-    """(V, F, H, W) float32 distance in pixels to the nearest observed near-side depth edge: a valid pixel with
-    a 3x3 neighbour farther by more than jump or invalid (beyond the trusted range: the background of a
-    tabletop scene is mostly far or unmatched). depth: (V, F, H, W), 0 = invalid."""
-    import cv2
-
-    V, Fn, H, W = depth.shape
-    d = depth.reshape(V * Fn, 1, H, W)
-    far = F.max_pool2d(torch.where(d > 0, d, torch.full_like(d, 1e3)), 3, stride=1, padding=1)
-    edge = ((d > 0) & (far - d > jump)).reshape(V * Fn, H, W).numpy()
-    out = np.stack([cv2.distanceTransform((~e).astype(np.uint8), cv2.DIST_L2, 5) for e in edge])
-    return torch.as_tensor(out, dtype=torch.float32).reshape(V, Fn, H, W)
-
-
-def _bilinear(img: torch.Tensor, index: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """img (N, H, W) sampled bilinearly at (u, v) (K,) of image index (K,) (clamped to the border);
-    differentiable in u and v."""
-    N, H, W = img.shape
-    flat = img.reshape(-1)
-    x0f, y0f = torch.floor(u.detach()), torch.floor(v.detach())
-    ax, ay = u - x0f, v - y0f
-    x0, y0 = x0f.long().clamp(0, W - 1), y0f.long().clamp(0, H - 1)
-    x1, y1 = (x0 + 1).clamp(max=W - 1), (y0 + 1).clamp(max=H - 1)
-    base = index * H
-    top = flat[(base + y0) * W + x0] * (1 - ax) + flat[(base + y0) * W + x1] * ax
-    bottom = flat[(base + y1) * W + x0] * (1 - ax) + flat[(base + y1) * W + x1] * ax
-    return top * (1 - ay) + bottom * ay
-
-
-def _silhouette_residual(points: torch.Tensor, T_point: torch.Tensor, K: torch.Tensor, dist: torch.Tensor,
-                         idx: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
-                         offset: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Distance from each chosen point's projection to the nearest observed edge less offset (pixels), in
-    metres at the point's depth, and the metres per pixel there (both (K,)). dist: observed_edge_distance
-    (V, F, H, W)."""
-    V, Fn = dist.shape[:2]
-    cam_i, frame_i, point_i = idx
-    uv, z = project_points_torch(points[frame_i, point_i][:, None], K[cam_i], T_point)
-    m_per_px = z[:, 0].detach() / K[cam_i, 0, 0]
-    px = _bilinear(dist.reshape(V * Fn, *dist.shape[2:]), cam_i * Fn + frame_i, uv[:, 0, 0], uv[:, 0, 1])
-    return (px - offset) * m_per_px, m_per_px
-
-
 def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.Tensor,
                   cfg: RefineConfig) -> tuple[torch.Tensor, list[float]]:
     """Levenberg-Marquardt on the robot-depth L1, per camera (the cameras share no parameter). Shapes as in
@@ -425,29 +352,16 @@ def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.T
     T = T0.clone()
     lam = torch.full((V,), 1e-3, dtype=torch.float64)
     history = []
-    sil_on = cfg.silhouette_weight > 0
-    if sil_on:
-        edge_dist = observed_edge_distance(D, cfg.interior_jump)
     for _ in range(cfg.gn_iterations):
-        idx, edge = _visible(P, T, K, D, cfg, silhouette=sil_on)
-        if sil_on:
-            edge, depth_ok = edge
+        idx = visible_robot_points(P, T, K, D, cfg)
         cam = idx[0]
         dk = torch.zeros(len(cam), 6, dtype=torch.float32, requires_grad=True)
-        Tk = apply_update(T[cam], dk, cfg)
-        obs, z, ok, spread = _depth_at(P, Tk, K, D, idx, cfg)
+        obs, z, ok, spread = _depth_at(P, apply_update(T[cam], dk, cfg), K, D, idx, cfg)
         ok = ok & (spread < cfg.gn_tap_jump)  # a linear model of depth holds only on smooth surfaces
-        if sil_on:
-            ok = ok & depth_ok
         r = torch.where(ok, obs - z, torch.zeros_like(z))
-        J = torch.autograd.grad(r.sum(), dk, retain_graph=sil_on)[0].double()  # (K, 6): row k = d r_k / d delta_k
+        r.sum().backward()
+        J = dk.grad.double()  # (K, 6): row k = d r_k / d delta_k
         rd = r.detach().double()
-        if sil_on:  # silhouette points only (edge: True on the rendered silhouette)
-            e, mpp = _silhouette_residual(P, Tk, K, edge_dist, idx, cfg.silhouette_offset)
-            e_ok = edge & (e.detach().abs() < cfg.silhouette_cap * mpp)
-            Je = torch.autograd.grad(torch.where(e_ok, e, torch.zeros_like(e)).sum(), dk)[0].double()
-            ed = torch.where(e_ok, e.detach(), torch.zeros_like(e)).double()
-            we = torch.where(e_ok, cfg.silhouette_weight / ed.abs().clamp_min(cfg.irls_eps), torch.zeros_like(ed))
         history.append(float((rd.abs().sum() / ok.sum().clamp_min(1)).item()))
         # truncated L1: a residual beyond the gate is a scene object hiding the robot (or the silhouette on
         # background), not misalignment, and gets no weight
@@ -461,12 +375,6 @@ def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.T
             l1_now = _truncated_l1(obs.detach()[m], z.detach()[m], ok[m], cfg.gate)
             A = Jv.T @ (wv[:, None] * Jv)
             g = Jv.T @ (wv * rv)
-            if sil_on:
-                ms = m & edge
-                cap = cfg.silhouette_cap * mpp[ms]
-                l1_now += cfg.silhouette_weight * float(torch.where(e_ok[ms], e.detach()[ms].abs(), cap).sum()) / max(int(m.sum()), 1)
-                A = A + Je[m].T @ (we[m][:, None] * Je[m])
-                g = g + Je[m].T @ (we[m] * ed[m])
             for _try in range(6):  # raise the damping until the step lowers this camera's L1
                 step = -torch.linalg.solve(A + lam[v] * torch.diag(torch.diagonal(A)) + 1e-9 * torch.eye(6,
                                            dtype=A.dtype), g)
@@ -475,14 +383,7 @@ def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.T
                     sel = tuple(i[m] for i in idx)
                     o2, z2, ok2, sp2 = _depth_at(P, Tv.expand(int(m.sum()), 4, 4), K, D, sel, cfg)
                     ok2 &= sp2 < cfg.gn_tap_jump
-                    if sil_on:
-                        ok2 &= depth_ok[m]
                     l1_new = _truncated_l1(o2, z2, ok2, cfg.gate)
-                    if sil_on:
-                        sel_s = tuple(i[ms] for i in idx)
-                        e2, mpp2 = _silhouette_residual(P, Tv.expand(int(ms.sum()), 4, 4), K, edge_dist, sel_s,
-                                                        cfg.silhouette_offset)
-                        l1_new += cfg.silhouette_weight * float(torch.minimum(e2.abs(), cfg.silhouette_cap * mpp2).sum()) / max(int(m.sum()), 1)
                 if l1_new <= l1_now:
                     T[v] = Tv[0]
                     lam[v] = max(lam[v] / 3, 1e-7)
