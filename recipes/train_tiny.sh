@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Training recipe of the shipped checkpoint (pointworld/checkpoints/tiny): CPU-only, 2 cores, ~2 hours.
+# Training recipe of the shipped checkpoint (pointworld/checkpoints/tiny): CPU-only, 2 cores; several hours (stages 3 and 4 take ~1 and ~1.7 hours of training).
 #
 #   bash recipes/train_tiny.sh [WORK_DIR]        (default WORK_DIR: runs/tiny; everything it writes goes there)
 #
@@ -163,3 +163,39 @@ done
 $PY recipes/ship_checkpoint.py --run "$WORK/pw_stage3" --eval "$WORK/eval3_test_s11.json" --work "$WORK" \
     --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" \
     --out src/pointworld/checkpoints/tiny
+
+# ------------------------------------------------------------------------------------------------------------
+# Stage 4 (issues 10 and 11): fewer backbone tokens, more data, longer. Stage 3's recipe, warm-started from it, with
+#   --robot-token-cell 0.03   the robot points of one step that share a 3 cm cell enter the backbone as one token
+#                             (the mean of their raw features; model.robot_tokens). A clip's 5,500 robot tokens
+#                             become ~600; the scene features (distances to the robot, the follow motion) still
+#                             read every robot point. Untrained, stage 3 with pooling moved val l2_moved by +2.8 %.
+#  12. 512 more training clips (seed 6), 1536 in all, sampled in proportion to their folders' sizes;
+#  13. 5000 steps from stage 3 at lr 2e-4 (3633 s trainer time);
+#  14. --gate-balanced: the gate loss's followed share and its complement each get half a clip's weight. Stage 3's
+#      gate sat at ~0.8 on carried points where the truth follows ~0.97, because a grasp clip has ~300 carried
+#      point-steps against ~30,000 still ones near the moving robot (on which the gate was ~0.001). Two warm-started
+#      runs of 1500 steps at lr 1e-4 (4b, then 4c from 4b), each chosen on 64 validation clips over the one before;
+#      then evaluation and shipping as in step 9.
+$PW sim generate --out "$WORK/data/train_s6" --num-clips 512 --seed 6 --workers 2 --json > "$WORK/gen_train_s6.json"
+data4=(--data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" "$WORK/data/train_s6"
+       --domain-weights 320 192 512 512)
+stage4=(--preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs --gate-loss-weight 1.0
+        --motion-gate --motion-loss-weight 0.2 --robot-token-cell 0.03 "${data4[@]}" --batch-size $BATCH
+        --checkpoint-every 100 --log-every 10 --no-progress --json)
+$PW train "${stage4[@]}" --init-from "$WORK/pw_stage3" --out "$WORK/pw_stage4" --lr 2e-4 --warmup-steps 30 \
+    --steps 5000 > "$WORK/train_pw_stage4.json" 2>> "$WORK/train_pw_stage4.log"
+$PW train "${stage4[@]}" --gate-balanced --init-from "$WORK/pw_stage4" --out "$WORK/pw_stage4b" --lr 1e-4 \
+    --warmup-steps 20 --steps 1500 > "$WORK/train_pw_stage4b.json" 2>> "$WORK/train_pw_stage4b.log"
+$PW train "${stage4[@]}" --gate-balanced --init-from "$WORK/pw_stage4b" --out "$WORK/pw_stage4c" --lr 1e-4 \
+    --warmup-steps 20 --steps 1500 > "$WORK/train_pw_stage4c.json" 2>> "$WORK/train_pw_stage4c.log"
+for run in pw_stage4 pw_stage4b pw_stage4c; do
+    $PW eval --checkpoint "$WORK/$run" --data "$WORK/data/val_s3" --max-clips 64 --baselines zero_motion,gripper_follow \
+        --json > "$WORK/eval_val64_$run.json"
+done
+$PW eval --checkpoint "$WORK/pw_stage4c" --data "$WORK/data/test_s11" --baselines zero_motion,gripper_follow,gbnd \
+    --json > "$WORK/eval4_test_s11.json"
+$PY recipes/results_table.py "$WORK/eval4_test_s11.json"
+$PY recipes/ship_checkpoint.py --run "$WORK/pw_stage4c" --eval "$WORK/eval4_test_s11.json" --work "$WORK" \
+    --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" \
+    "$WORK/data/train_s6" --out src/pointworld/checkpoints/tiny
