@@ -43,13 +43,16 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int) -> dict:
     dyn = model_dynamics(world_model, batch_size=K)
     cands = _candidates(env, cfg, K).window(0, world_model.horizon)
     dyn(scene, cands.select(slice(0, 1)))  # warm-up
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        tic = time.perf_counter()
+        tic, cpu_tic = time.perf_counter(), time.process_time()
         dyn(scene, cands)
         times.append(time.perf_counter() - tic)
+        cpu.append(time.process_time() - cpu_tic)
     best = min(times)
-    return {"K": K, "seconds_per_call": best, "candidates_per_s": K / best, "repeats": repeats}
+    # process CPU time too: on a shared machine the wall time also measures the neighbours
+    return {"K": K, "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
+            "candidates_per_cpu_s": K / min(cpu), "repeats": repeats}
 
 
 def main() -> None:
