@@ -3,9 +3,9 @@
 Scene points (Table 2 features, optionally fused with frozen 2D-encoder features as in A.7) and the
 robot points of all T = H + 1 steps form ONE cloud per clip; each robot point of each step is its own
 point at its own position (or, with ModelConfig.robot_token_cell, the robot points of one step sharing a
-cell are one point, their mean: model.robot_tokens). The backbone's grid coordinates are the positions divided by the grid size
-(1.5 cm), relative to each clip's minimum corner. A shared MLP head on every scene point emits H
-displacements (3 each) and H log-variances; predicted positions are x0 + displacement.
+cell are one point, their mean: model.robot_tokens). The backbone's grid coordinates are the positions
+divided by the grid size (1.5 cm), relative to each clip's minimum corner. A shared MLP head on every scene
+point emits H displacements (3 each) and H log-variances; predicted positions are x0 + displacement.
 
 Inputs are normalised by per-channel dataset statistics held in buffers (so they travel with the
 weights in the checkpoint); `fit_normalization` estimates them from batches.
