@@ -51,7 +51,9 @@ def test_ctrl_c_stops_the_server_cleanly(sim_shards):
         assert url.startswith("http://127.0.0.1:")
         assert b"<html" in urllib.request.urlopen(url, timeout=10).read().lower()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        # generous: on a loaded 2-core machine the server can still be building the first clip's scene (a clean-clone
+        # run beside two benchmarks took over 30 s); the test is about exiting cleanly, not quickly
+        assert proc.wait(timeout=120) == 0
         assert "stopping" in proc.stderr.read()
     finally:
         if proc.poll() is None:
