@@ -263,8 +263,9 @@ class ModelConfig:
     (LossConfig.motion_weight): still points, and moving ones before their motion starts, get exactly zero."""
     robot_token_cell: float = 0.0
     """Robot points of one clip and step sharing a cell of this edge (metres) enter the backbone as one token, the
-    mean of their raw features (model.robot_tokens); scene features still use every robot point. At the 1.5 cm
-    grid this cuts a clip's 5,500 robot tokens to ~1,900. 0 = one token per robot point (the paper)."""
+    mean of their raw features (model.robot_tokens); scene features still use every robot point. A clip's 5,500
+    robot tokens become ~1,900 at 1.5 cm (the grid) and ~600 at 3 cm (the shipped model). 0 = one token per robot
+    point (the paper)."""
 
 
 def _stages(depths, channels, heads, patch=256):
