@@ -51,10 +51,11 @@ def test_ctrl_c_stops_the_server_cleanly(sim_shards):
         assert url.startswith("http://127.0.0.1:")
         assert b"<html" in urllib.request.urlopen(url, timeout=10).read().lower()
         proc.send_signal(signal.SIGINT)
-        # generous: on a loaded 2-core machine the server can still be building the first clip's scene (a clean-clone
-        # run beside two benchmarks took over 30 s); the test is about exiting cleanly, not quickly
-        assert proc.wait(timeout=120) == 0
-        assert "stopping" in proc.stderr.read()
+        # communicate, not wait: it drains stdout and stderr while waiting, so a server that logs more than a pipe
+        # holds cannot block on a write and never exit (wait + read afterwards deadlocks then)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err[-3000:]
+        assert "stopping" in err
     finally:
         if proc.poll() is None:
             proc.kill()
