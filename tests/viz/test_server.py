@@ -35,9 +35,12 @@ def test_default_bind_is_loopback_and_other_hosts_warn(capsys):
 
 def test_ctrl_c_stops_the_server_cleanly(sim_shards):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # A suite started as a background job (`make test &` in a script) inherits SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler, so the server would never see the Ctrl-C: give the child the default.
     proc = subprocess.Popen([sys.executable, "-m", "pointworld.cli", "view", "data", str(sim_shards), "--port", "0",
                              "--max-points", "500"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
         url = None
         deadline = time.monotonic() + 120
@@ -53,7 +56,7 @@ def test_ctrl_c_stops_the_server_cleanly(sim_shards):
         proc.send_signal(signal.SIGINT)
         # communicate, not wait: it drains stdout and stderr while waiting, so a server that logs more than a pipe
         # holds cannot block on a write and never exit (wait + read afterwards deadlocks then)
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err[-3000:]
         assert "stopping" in err
     finally:
