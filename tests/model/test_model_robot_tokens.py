@@ -54,6 +54,21 @@ def test_cells_move_with_the_clip():
     torch.testing.assert_close(b[0][:, 3:], a[0][:, 3:])
 
 
+def test_cells_too_many_for_one_int64_key_still_pool():
+    # 5 km at 1 mm cells: ~1.25e20 cells in the box, beyond a linear int64 key, so the rows themselves are sorted
+    features = torch.tensor([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0004, 3.0], [5000.0, 5000.0, 5000.0, 7.0]],
+                            dtype=torch.float64)  # fmt: skip
+    zeros = torch.zeros(3, dtype=torch.long)
+    pooled, _, _ = pool_robot_tokens(features, zeros, zeros, torch.zeros(1, 3, dtype=torch.float64), 0.001)
+    torch.testing.assert_close(pooled[:, 3], torch.tensor([2.0, 7.0], dtype=torch.float64))
+
+
+def test_no_robot_points_pool_to_no_tokens():
+    empty = torch.zeros(0, dtype=torch.long)
+    pooled, token_clip, token_step = pool_robot_tokens(torch.zeros(0, 17), empty, empty, torch.zeros(1, 3), 0.03)
+    assert pooled.shape == (0, 17) and token_clip.numel() == 0 and token_step.numel() == 0
+
+
 def test_a_bad_cell_is_refused():
     with pytest.raises(ValueError, match="robot token cell"):
         pool_robot_tokens(torch.zeros(2, 4), torch.zeros(2, dtype=torch.long), torch.zeros(2, dtype=torch.long),

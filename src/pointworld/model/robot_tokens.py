@@ -25,18 +25,20 @@ def pool_robot_tokens(
     """
     if not cell > 0:
         raise ValueError(f"robot token cell: must be a positive length in metres, got {cell}")
+    if features.shape[0] == 0:  # no robot points: nothing to pool (and no extent to take)
+        return features, clip, step
     cells = torch.floor((features[:, :3] - low[clip]) / cell).long()  # (M, 3), >= 0 up to rounding
     cells = cells - cells.amin(0, keepdim=True)
     extent = cells.amax(0) + 1  # (3,)
-    num_steps = int(step.max()) + 1 if step.numel() else 1
+    num_steps = int(step.max()) + 1
     groups = clip * num_steps + step  # (M,) one group per (clip, step)
     span = int(extent.prod())
-    if (int(groups.max()) + 1 if groups.numel() else 1) * span < 2**62:
+    if (int(groups.max()) + 1) * span < 2**62:
         key = groups * span + (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
         _, token = torch.unique(key, return_inverse=True)
     else:  # a linear key would overflow int64: sort the (group, cell) rows instead
         _, token = torch.unique(torch.cat([groups[:, None], cells], 1), dim=0, return_inverse=True)
-    count = int(token.max()) + 1 if token.numel() else 0
+    count = int(token.max()) + 1
     sums = features.new_zeros((count, features.shape[1])).index_add_(0, token, features)
     size = torch.zeros(count, dtype=features.dtype, device=features.device).index_add_(
         0, token, torch.ones_like(token, dtype=features.dtype)
