@@ -10,6 +10,8 @@ computed from every robot point (data.features); only the backbone's robot token
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -32,7 +34,7 @@ def pool_robot_tokens(
     extent = cells.amax(0) + 1  # (3,)
     num_steps = int(step.max()) + 1
     groups = clip * num_steps + step  # (M,) one group per (clip, step)
-    span = int(extent.prod())
+    span = math.prod(int(e) for e in extent)  # Python ints: a torch int64 product can overflow silently
     if (int(groups.max()) + 1) * span < 2**62:
         key = groups * span + (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
         _, token = torch.unique(key, return_inverse=True)
