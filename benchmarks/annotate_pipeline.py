@@ -21,21 +21,8 @@ import json
 import tempfile
 from pathlib import Path
 
+from matmul_unit import matmul_seconds
 from pointworld.annotate.pipeline import AnnotateConfig, annotate_episode
-
-
-def _matmul_seconds(reps: int = 3) -> float:
-    import time
-
-    import torch
-
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    best = float("inf")
-    for _ in range(reps):
-        tic = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - tic)
-    return best
 
 
 def solvers(episode: Path) -> dict:
@@ -64,7 +51,7 @@ def solvers(episode: Path) -> dict:
         meta = json.loads((episode / "truth" / "truth.json").read_text())
         truth = np.stack([np.array(meta["T_base_cam"][c]) for c in cams])
     pts = robot_points_base(emb, robot_surface(emb, cfg.refinement.robot_points, cfg.refinement.seed), qpos)
-    unit = _matmul_seconds()
+    unit = matmul_seconds()
     rows = {}
     variants = {"gauss_newton": dict(solver="gauss_newton"), "adam_zbuffer_every_10": dict(solver="adam"),
                 "adam_zbuffer_every_step": dict(solver="adam", visibility_every=1)}

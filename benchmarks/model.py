@@ -28,6 +28,8 @@ import time
 import numpy as np
 import torch
 
+from matmul_unit import matmul_seconds
+
 
 def _rss_bytes() -> int:
     with open("/proc/self/statm") as f:
@@ -54,13 +56,6 @@ def matmul_gflops(device: torch.device, n: int = 2048, repeats: int = 5, dtype: 
     a, b = torch.randn(n, n, device=device).to(dtype), torch.randn(n, n, device=device).to(dtype)
     a @ b
     return 2 * n**3 / min(_timed(lambda: a @ b, device, repeats)) / 1e9
-
-
-def matmul_seconds(device: torch.device, n: int = 2048, repeats: int = 3) -> float:
-    """Median seconds of one n^3 float32 matmul (the unit of this benchmark's relative times)."""
-    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
-    a @ b
-    return statistics.median(_timed(lambda: a @ b, device, repeats))
 
 
 def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon: int):
@@ -148,7 +143,7 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
         flows = [dataclasses.replace(clip.robot, positions=clip.robot.positions + np.float32(0.002 * i))
                  for i in range(k)]  # fmt: skip
         wm.predict(clip.scene, flows[: min(k, max_batch)])  # warm-up at this batch size
-        mm = matmul_seconds(torch.device(device))
+        mm = matmul_seconds(device=device)
         wall, cpu = [], []
         for _ in range(repeats):
             t, c = time.perf_counter(), time.process_time()

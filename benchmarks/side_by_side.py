@@ -54,7 +54,7 @@ def main() -> None:
     p.add_argument("--points", type=int, default=1000)
     p.add_argument("--robot-points", type=int, default=500)
     p.add_argument("--repeats", type=int, default=3, help="benchmarks/model.py --batched-repeats (median of them)")
-    t = sub.add_parser("training", help="benchmarks/train_step.py (the recipe's stage-2 command)")
+    t = sub.add_parser("training", help="benchmarks/train_step.py (the recipe's stage-3 command)")
     t.add_argument("--data", nargs="+", required=True)
     t.add_argument("--steps", type=int, default=22)
     t.add_argument("--out", default="/tmp/pointworld_side_by_side")

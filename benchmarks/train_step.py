@@ -1,13 +1,15 @@
-"""Training-step throughput of the shipped recipe's stage-2 command (recipes/train_tiny.sh, step 7b).
+"""Training-step throughput of the shipped recipe's stage-3 command (recipes/train_tiny.sh, step 11).
 
     .venv/bin/python benchmarks/train_step.py --data /work/runs/data/train_s1 /work/runs/data/train_s4 \
         --steps 22 --out /tmp/bench_train > train_step.json
 
-Runs `pointworld train --preset tiny --robot-follow-features --robot-follow-gate --init-from <shipped model>
---batch-size 2 --lr 3e-4 --warmup-steps 20` (the stage-2 command; `--extra` appends more arguments, e.g.
-`--workers 1`) in this process and times every optimiser step, data loading and preprocessing included
-(Trainer._train_step: read + decode + build the clips, collate, forward, loss, backward, AdamW). The first
-`--skip` steps are left out (allocator and cache warm-up). Prints one JSON object: process CPU seconds and wall
+Runs `pointworld train --preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs
+--gate-loss-weight 1.0 --motion-gate --motion-loss-weight 0.2 --init-from <shipped model> --batch-size 2 --lr 3e-4
+--warmup-steps 20` (the stage-3 command, whose model the shipped checkpoint warm-starts; `--extra` appends more
+arguments: `--robot-token-cell 0.03` makes it stage 4's, `--workers 1` moves data loading out) in this process
+and times every optimiser step, data loading and preprocessing included (Trainer._train_step: read + decode +
+build the clips, collate, forward, loss, backward, AdamW). The first `--skip` steps are left out (allocator and
+cache warm-up). Prints one JSON object: process CPU seconds and wall
 seconds per step, clips per CPU second and per wall second, and a 2048^3 float32 matmul timed in the same
 process (the unit that makes runs on a noisy shared machine comparable).
 
@@ -27,18 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-
-def matmul_seconds(n: int = 2048, repeats: int = 3) -> float:
-    import torch
-
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.process_time()
-        a @ b
-        times.append(time.process_time() - t)
-    return statistics.median(times)
+from matmul_unit import matmul_seconds
 
 
 def main() -> None:
@@ -73,7 +64,8 @@ def main() -> None:
         return out
 
     trainer.Trainer._train_step = timed
-    argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate", "--init-from", init,
+    argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate", "--robot-follow-gate-inputs",
+            "--gate-loss-weight", "1.0", "--motion-gate", "--motion-loss-weight", "0.2", "--init-from", init,
             "--out", args.out, "--steps", str(args.steps), "--lr", "3e-4", "--warmup-steps", "20", "--data",
             *args.data, "--batch-size", "2", "--checkpoint-every", "100000", "--log-every", "10", "--no-progress",
             "--json", *args.extra]  # fmt: skip
@@ -83,7 +75,7 @@ def main() -> None:
         raise SystemExit(f"pointworld train failed ({code})")
     final_loss = json.loads(summary.getvalue().strip().splitlines()[-1])["final_loss"]
     cpu, wall = cpu[args.skip :], wall[args.skip :]
-    mm = matmul_seconds()
+    mm = matmul_seconds(clock=time.process_time)
     clips = 2 * len(cpu)
     json.dump({
         "pointworld": str(Path(pointworld.__file__).parent), "steps_timed": len(cpu), "extra": args.extra,
