@@ -21,3 +21,20 @@ def test_annotate_cli_errors(tmp_path, capsys):
 def test_sim_episode_cli_errors(tmp_path, capsys):
     assert main(["sim", "episode", "--out", str(tmp_path / "e"), "--duration", "0"]) == 2
     assert "--duration: must be positive" in capsys.readouterr().err
+
+
+def test_annotate_refinement_flags_reach_the_config():
+    import argparse
+
+    from pointworld.annotate.commands import _config, register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+
+    def cfg(*flags):
+        return _config(parser.parse_args(["annotate", "--episode", "e", *flags]))
+
+    assert cfg().refinement.both_views is False and cfg().stereo.mode == "sgbm_3way"
+    assert cfg("--both-views").refinement.both_views is True
+    assert cfg("--no-both-views").refinement.both_views is False
+    assert cfg("--stereo-mode", "hh").stereo.mode == "hh"

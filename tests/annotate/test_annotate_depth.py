@@ -1,9 +1,10 @@
-"""SGBM depth against exact synthetic truth: a textured fronto-parallel plane."""
+"""SGBM depth against exact synthetic truth: a textured fronto-parallel plane; a textured strip in front of
+a textured wall, seen from the left and from the right camera."""
 
 import numpy as np
 import pytest
 
-from pointworld.annotate.depth import StereoConfig, sanitize_depth, stereo_depth
+from pointworld.annotate.depth import StereoConfig, sanitize_depth, stereo_depth, stereo_depth_right
 from pointworld.types import CameraIntrinsics
 from tests.annotate.helpers import texture
 
@@ -43,3 +44,78 @@ def test_bad_pair():
         stereo_depth(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 12, 3), np.uint8), intr, 0.1)
     with pytest.raises(ValueError, match="baseline"):
         stereo_depth(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 10, 3), np.uint8), intr, 0.0)
+
+
+def _strip_scene(h: int, w: int, f: float, b: float, z_fg: float, z_bg: float, x_fg: tuple[float, float]):
+    """A rectified pair of a textured vertical strip (x in x_fg m, depth z_fg) in front of a textured wall
+    (depth z_bg), both cameras sharing intrinsics, the right one at +b along x. Returns left, right (h, w, 3)
+    uint8, the true depth (h, w) of each camera and the intrinsics. Textures live on the surfaces (sampled
+    every 2 mm in x, about a third of a pixel's footprint), so each camera sees them where its rays hit."""
+    rng = np.random.default_rng(3)
+    res = 0.002
+    x_lo = -1.4  # world x range covered by both textures (m): wider than either camera's view of the wall
+    n = int(round(3.0 / res))
+    tex_bg, tex_fg = texture(rng, h, n).astype(np.float32), texture(rng, h, n).astype(np.float32)
+    cx = (w - 1) / 2
+    u = np.arange(w, dtype=np.float64)
+
+    def view(cam_x: float):
+        x_hit_fg = cam_x + (u - cx) * z_fg / f
+        on_fg = (x_hit_fg >= x_fg[0]) & (x_hit_fg <= x_fg[1])
+        x_hit = np.where(on_fg, x_hit_fg, cam_x + (u - cx) * z_bg / f)
+        s = (x_hit - x_lo) / res
+        i0 = np.floor(s).astype(int)
+        a = (s - i0)[None, :, None]
+        img = np.where(on_fg[None, :, None], (1 - a) * tex_fg[:, i0] + a * tex_fg[:, i0 + 1],
+                       (1 - a) * tex_bg[:, i0] + a * tex_bg[:, i0 + 1])
+        depth = np.broadcast_to(np.where(on_fg, z_fg, z_bg), (h, w)).astype(np.float32)
+        return img.round().astype(np.uint8), depth
+
+    (left, d_left), (right, d_right) = view(0.0), view(b)
+    return left, right, d_left, d_right, CameraIntrinsics(f, f, cx, (h - 1) / 2, w, h)
+
+
+def test_right_referenced_depth_matches_the_right_camera():
+    """The strip (0.8 m, 18 px disparity) sits 18 px further left in the right image than in the left one:
+    the right-referenced map must show it where the right camera does (the left map's silhouette would
+    disagree on ~18 columns per row)."""
+    h, w, f, b = 90, 200, 120.0, 0.12
+    left, right, d_left, d_right, intr = _strip_scene(h, w, f, b, 0.8, 1.5, (-0.05, 0.05))
+    cfg = StereoConfig(num_disparities=32)
+    depth_r, valid_r = stereo_depth_right(left, right, intr, b, cfg)
+    depth_l, valid_l = stereo_depth(left, right, intr, b, cfg)
+    rows = slice(10, -10)
+    for depth, valid, truth in ((depth_r, valid_r, d_right), (depth_l, valid_l, d_left)):
+        # within 0.75 px of the true disparity (the wall's 9.6 px carry SGBM's few-tenths sub-pixel bias)
+        disp = np.where(valid, f * b / np.maximum(depth, 1e-6), 0.0)[rows]
+        good = valid[rows] & (np.abs(disp - f * b / truth[rows]) < 0.75)
+        assert good[:, 40:-40].mean() > 0.9
+        # the strip's pixels in this camera: nearly all valid and at the strip's depth
+        fg = truth[rows] < 1.0
+        assert good[fg].mean() > 0.9
+    # the two maps see the strip at different columns: read against the other camera's truth, they fail
+    wrong = valid_r[rows] & (d_left[rows] < 1.0) & (d_right[rows] > 1.0)
+    assert wrong.sum() > 0 and (depth_r[rows][wrong] > 1.2).mean() > 0.9
+    # mirrored validity: the right map loses its right border (no match beyond it), not its left
+    assert valid_r[rows, :30].mean() > 0.9 and valid_l[rows, -30:].mean() > 0.9
+
+
+def test_right_referenced_depth_rejects_a_bad_pair():
+    intr = CameraIntrinsics(10, 10, 4.5, 4.5, 10, 10)
+    with pytest.raises(ValueError, match="left/right"):
+        stereo_depth_right(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 12, 3), np.uint8), intr, 0.1)
+    with pytest.raises(ValueError, match="baseline"):
+        stereo_depth_right(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 10, 3), np.uint8), intr, 0.0)
+
+
+def test_stereo_modes():
+    """Every aggregation mode finds the plane; an unknown one is named in the error."""
+    h, w, f, b = 60, 120, 120.0, 0.12
+    left, right, _, _, intr = _strip_scene(h, w, f, b, 1.2, 1.2, (10.0, 10.1))  # the strip out of view: a wall
+    for mode in ("sgbm_3way", "sgbm", "hh", "hh4"):
+        depth, valid = stereo_depth(left, right, intr, b, StereoConfig(num_disparities=32, mode=mode))
+        core = valid[10:-10, 40:-10]
+        assert core.mean() > 0.9, mode
+        assert np.median(np.abs(depth[10:-10, 40:-10][core] - 1.2)) < 0.03, mode
+    with pytest.raises(ValueError, match="mode: expected one of"):
+        stereo_depth(left, right, intr, b, StereoConfig(num_disparities=32, mode="census"))

@@ -141,3 +141,80 @@ def test_pose_error_hand_case():
     U[:3, 3] = [0.003, 0.004, 0.0]
     mm, deg = pose_error(U, T)
     assert mm == pytest.approx(5.0) and deg == pytest.approx(3.0)
+
+
+def _right_view(T: np.ndarray, baseline: float) -> np.ndarray:
+    """The right camera of a rectified pair: +baseline along the left camera's x axis."""
+    B = np.eye(4)
+    B[0, 3] = baseline
+    return T @ B
+
+
+def _fatten(depth: np.ndarray, px: int, direction: int, background: float = 1.9) -> np.ndarray:
+    """(..., H, W) robot depth (0 = none) on a flat background at `background` m, with the robot's depth
+    spread `px` pixels onto the background towards -x (direction -1) or +x (+1): stereo's one-sided
+    silhouette error in a left- (right-) referenced map."""
+    out = np.where(depth > 0, depth, background).astype(np.float32)
+    for s in range(1, px + 1):
+        src = np.roll(depth, direction * s, axis=-1)
+        spill = (out == background) & (src > 0)
+        out[spill] = src[spill]
+    return out
+
+
+def test_both_views_recover_a_known_perturbation():
+    """Exact depth in both views of each pair: the joint objective's minimum is the true left pose (a wrong
+    baseline sign or frame would put the right views' minimum 12 cm or more away from the left views' and
+    pull the estimate off)."""
+    emb = get_embodiment("droid_panda_2f85")
+    intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
+    b = 0.12
+    T_true = np.stack([_camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25]), _camera([0.45, -0.75, 0.55], [0.45, 0.0, 0.25])])
+    q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8], [0.4, 0.1, -0.2, -1.9, 0.1, 2.1, 0.3]])
+    qpos = emb.full_qpos(q, np.ones((2, 1)))
+    left = np.stack([[robot_ray_depth(emb, qq, intr, T) for qq in qpos] for T in T_true]).astype(np.float32)
+    right = np.stack([[robot_ray_depth(emb, qq, intr, _right_view(T, b)) for qq in qpos]
+                      for T in T_true]).astype(np.float32)
+    assert not np.allclose(left, right)
+    T_init = np.stack([_perturb(T, 25.0, 2.0, s + 7) for s, T in enumerate(T_true)])
+    cfg = RefineConfig(min_pixels=300, robot_points=12000, both_views=True)
+    pts = robot_points_base(emb, robot_surface(emb, cfg.robot_points), qpos)
+    res = refine_extrinsics(T_init, [intr, intr], left, pts, cfg, depth_right=right, baselines=[b, b])
+    for v in range(2):
+        mm, deg = pose_error(res.T_base_cam[v], T_true[v])
+        assert mm < 1.0 and deg < 0.15, (v, mm, deg)
+
+
+def test_both_views_cancel_one_sided_silhouette_fattening():
+    """Robot depth spilled 3 px onto the background towards -x in the left maps and towards +x in the right
+    maps (as SGBM's half-occlusions do): the left maps alone pull the pose sideways, both views cancel it."""
+    emb = get_embodiment("droid_panda_2f85")
+    intr = CameraIntrinsics(100.0, 100.0, 79.5, 44.5, 160, 90)
+    b = 0.12
+    T_true = _camera([0.45, 0.75, 0.55], [0.45, 0.0, 0.25])[None]
+    q = np.array([[0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8], [0.4, 0.1, -0.2, -1.9, 0.1, 2.1, 0.3]])
+    qpos = emb.full_qpos(q, np.ones((2, 1)))
+    left = _fatten(np.stack([[robot_ray_depth(emb, qq, intr, T_true[0]) for qq in qpos]]), 3, -1)
+    right = _fatten(np.stack([[robot_ray_depth(emb, qq, intr, _right_view(T_true[0], b)) for qq in qpos]]), 3, +1)
+    T_init = _perturb(T_true[0], 15.0, 1.0, 5)[None]
+    cfg = RefineConfig(min_pixels=300, robot_points=12000)
+    pts = robot_points_base(emb, robot_surface(emb, cfg.robot_points), qpos)
+    one = refine_extrinsics(T_init, [intr], left, pts, cfg)
+    both = refine_extrinsics(T_init, [intr], left, pts, RefineConfig(min_pixels=300, robot_points=12000,
+                                                                     both_views=True), depth_right=right, baselines=[b])
+    e_one, e_both = pose_error(one.T_base_cam[0], T_true[0]), pose_error(both.T_base_cam[0], T_true[0])
+    # here 1.9 mm / 0.15 deg with the left maps alone, 1.3 mm / 0.10 deg with both views
+    assert e_both[0] < e_one[0] and e_both[1] < e_one[1], (e_one, e_both)
+
+
+def test_both_views_need_the_right_depth_and_baselines():
+    intr = CameraIntrinsics(50.0, 50.0, 19.5, 14.5, 40, 30)
+    depth = np.zeros((1, 2, 30, 40), np.float32)
+    pts = np.random.default_rng(0).normal(size=(2, 100, 3))
+    cfg = RefineConfig(both_views=True)
+    with pytest.raises(ValueError, match="depth_right/baselines"):
+        refine_extrinsics(np.eye(4)[None], [intr], depth, pts, cfg)
+    with pytest.raises(ValueError, match="depth_right: expected the shape"):
+        refine_extrinsics(np.eye(4)[None], [intr], depth, pts, cfg, depth_right=depth[:, :1], baselines=[0.1])
+    with pytest.raises(ValueError, match="baselines: expected 1 positive"):
+        refine_extrinsics(np.eye(4)[None], [intr], depth, pts, cfg, depth_right=depth, baselines=[-0.1])

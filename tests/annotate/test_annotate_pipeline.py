@@ -120,6 +120,38 @@ def test_stage_with_true_inputs_is_exact(episode):
     assert np.median(err) < 1e-3  # sub-millimetre: what the 2D tracker alone costs on this clip
 
 
+def test_both_views_right_depth_follows_the_right_camera(episode, tmp_path):
+    """The right-referenced stereo depth of a sim episode shows the robot where the right camera (the true
+    left pose moved by +baseline along its x axis) sees it; both-views refinement caches it and lowers
+    the robot-depth L1."""
+    from pointworld.annotate.pipeline import episode_depth
+    from pointworld.robots.embodiments import get_embodiment
+    from pointworld.robots.masks import robot_ray_depth
+
+    ep = read_episode(episode)
+    truth = load_truth(episode)
+    cfg = dataclasses.replace(CFG, refinement=dataclasses.replace(CFG.refinement, both_views=True))
+    prep = prepare_episode(ep, cfg, tmp_path)
+    assert (tmp_path / "depth_right.npz").is_file()
+    with np.load(tmp_path / "depth_right.npz") as z:
+        right = z["depth"]
+    np.testing.assert_array_equal(right, episode_depth(prep.aligned, prep.cameras, cfg, reference="right")[0])
+    emb = get_embodiment(ep.embodiment)
+    intr = ep.cameras["ext1"].intrinsics
+    B = np.eye(4)
+    B[0, 3] = ep.cameras["ext1"].baseline
+    T = truth.T_base_cam("ext1")
+    f = prep.aligned.num_frames // 2
+    errs = {}
+    for name, pose in (("right", T @ B), ("left", T)):
+        rendered = robot_ray_depth(emb, prep.qpos[f], intr, pose)
+        m = (rendered > 0) & (right[0, f] > 0)
+        errs[name] = np.median(np.abs(right[0, f][m] - rendered[m]))
+    assert errs["right"] < 0.01 < errs["left"], errs
+    # accuracy is the unit tests' (tests/annotate/test_annotate_extrinsics.py); 128 x 72 px images say little
+    assert prep.refinement["source"] == "refined" and prep.refinement["l1_after"] < prep.refinement["l1_before"]
+
+
 def test_bad_episode_folder(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="neither episode.json"):

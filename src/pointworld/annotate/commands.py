@@ -2,6 +2,7 @@
 see pointworld.sim.episode_commands for `pointworld sim episode`.
 
     pointworld annotate --episode EP [EP ...] --out SHARDS [--rank R --world-size W] [--max-clips N]
+        [--(no-)both-views] [--stereo-mode M]
     pointworld annotate merge --out SHARDS
     pointworld annotate metrics --episode EP [--clips N] [--json]
 """
@@ -34,6 +35,11 @@ def register(sub) -> None:
     p.add_argument("--min-robot-pixels", type=int, default=None,
                    help="robot pixels a camera-frame needs for refinement (default 1000; A.5.2 uses 2000 at DROID's "
                         "full resolution)")
+    p.add_argument("--both-views", action=argparse.BooleanOptionalAction, default=None,
+                   help="refine on both views of each stereo pair (left- and right-referenced depth; cancels "
+                        "stereo's one-sided silhouette errors); default: RefineConfig.both_views")
+    p.add_argument("--stereo-mode", choices=("sgbm_3way", "sgbm", "hh", "hh4"), default=None,
+                   help="OpenCV SGBM path aggregation (default: StereoConfig.mode, sgbm_3way)")
     p.add_argument("--clips", type=int, default=4, help="metrics: kept windows to score track errors on")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -54,6 +60,10 @@ def _config(args: argparse.Namespace):
             raise ValueError(f"--min-robot-pixels: must be >= 1, got {args.min_robot_pixels}")
         cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement,
                                                                       min_pixels=args.min_robot_pixels))
+    if args.stereo_mode is not None:
+        cfg = dataclasses.replace(cfg, stereo=dataclasses.replace(cfg.stereo, mode=args.stereo_mode))
+    if args.both_views is not None:
+        cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement, both_views=args.both_views))
     return cfg
 
 

@@ -38,14 +38,23 @@ class StereoConfig:
     """Largest left-right disparity disagreement (pixels)."""
     max_depth: float = TRUSTED_RANGE[1]
     """Depth beyond this (m) is invalid (A.5.1)."""
+    mode: str = "sgbm_3way"
+    """OpenCV's path aggregation: 'sgbm_3way' (the fast default), 'sgbm' (5 paths), 'hh' (8 paths, full
+    DP) or 'hh4'. Paths in all 8 directions treat the two sides of an object alike."""
+
+
+_MODES = {"sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+          "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
 
 
 def _matcher(cfg: StereoConfig) -> cv2.StereoSGBM:
+    if cfg.mode not in _MODES:
+        raise ValueError(f"mode: expected one of {sorted(_MODES)}, got {cfg.mode!r}")
     b = cfg.block_size
     return cv2.StereoSGBM_create(
         minDisparity=0, numDisparities=cfg.num_disparities, blockSize=b, P1=8 * 3 * b * b, P2=32 * 3 * b * b,
         disp12MaxDiff=cfg.lr_max_diff, uniquenessRatio=cfg.uniqueness, speckleWindowSize=cfg.speckle_window,
-        speckleRange=cfg.speckle_range, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+        speckleRange=cfg.speckle_range, mode=_MODES[cfg.mode],
     )
 
 
@@ -89,3 +98,24 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, intrinsics: CameraIntrinsi
     if not baseline > 0:
         raise ValueError(f"baseline: expected a positive stereo baseline in metres, got {baseline}")
     return disparity_to_depth(sgbm_disparity(left, right, cfg), intrinsics, baseline, cfg.max_depth)
+
+
+def stereo_depth_right(left: np.ndarray, right: np.ndarray, intrinsics: CameraIntrinsics, baseline: float,
+                       cfg: StereoConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """SGBM depth referenced to the RIGHT image of a rectified pair: ((H, W) float32 metres per right-image
+    pixel, 0 = invalid; (H, W) bool validity). The right camera shares the left one's intrinsics and sits at
+    +baseline along its x axis.
+
+    SGBM only searches the reference pixel's match to its left (x_right = x_left - d), so the pair is
+    mirrored: the flipped right image becomes the reference and the flipped left image the match (a point at
+    x_r, x_l = x_r + d lands at W-1-x_r and W-1-x_r - d), then the disparity map is flipped back. Half-
+    occlusions and the foreground's fattening then sit on the other horizontal side of an object than in
+    the left-referenced map, which is what the both-views extrinsic refinement exploits."""
+    cfg = cfg or StereoConfig()
+    if not baseline > 0:
+        raise ValueError(f"baseline: expected a positive stereo baseline in metres, got {baseline}")
+    if left.shape != right.shape or left.ndim != 3:
+        raise ValueError(f"left/right: expected two (H, W, 3) uint8 images of one size, got {left.shape} "
+                         f"and {right.shape}")
+    disp = sgbm_disparity(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]), cfg)
+    return disparity_to_depth(np.ascontiguousarray(disp[:, ::-1]), intrinsics, baseline, cfg.max_depth)

@@ -15,6 +15,9 @@ image as well as along the optical axis. Supervision: observed depth in [0.3, 2.
 `gate` (pixels where a scene object hides the robot, or the robot's silhouette spills onto background);
 camera-frame pairs with fewer than `min_pixels` robot pixels are dropped before refinement (for every
 camera, as A.5.2).
+RefineConfig.both_views adds each pair's right view (right-referenced depth, the right camera posed by the
+left pose and the baseline) to the same per-camera update: stereo's silhouette errors fall on opposite
+sides of the robot in the two maps.
 Parameters are scaled (1 unit = 1 cm, 1 degree) so one learning rate suits both.
 """
 
@@ -85,6 +88,13 @@ class RefineConfig:
     """Steps between z-buffer passes: which robot points supervise is decided on the whole sample every
     this many steps and kept in between (a step moves a camera by under a millimetre, so the visible set
     hardly changes), and each step projects only those points. 1 = every step."""
+    both_views: bool = False
+    """Supervise each external camera with both views of its stereo pair: the left-referenced depth seen
+    from the left camera and the right-referenced depth seen from the right camera (the left pose composed
+    with the rectified baseline, +baseline along the left camera's x axis), one 6-DoF update per camera
+    shared by the two. Stereo's errors at the robot's silhouette (half-occlusions, fattening) sit on one
+    horizontal side of the robot in each map and on opposite sides in the two, so their pull on the pose
+    cancels to first order. Needs refine_extrinsics(depth_right=..., baselines=...)."""
 
 
 def robot_surface(embodiment: Embodiment, num_points: int, seed: int = 0) -> SurfaceSample:
@@ -265,12 +275,31 @@ def select_frames(counts: np.ndarray, min_pixels: int) -> np.ndarray:
     return np.nonzero((counts >= min_pixels).all(0))[0]
 
 
+def stereo_views(V: int, baselines: list[float] | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The views that supervise V external cameras: owner (V',) int64, the camera whose pose each view
+    follows, and offset (V', 4, 4) float32, view -> camera frame (view pose = T_base_cam[owner] @ offset).
+    baselines None: the V left views (identity offsets); else the V left views then the V right views, the
+    right camera at +baseline along the left camera's x axis (the rectified pair's convention)."""
+    eye = torch.eye(4, dtype=torch.float32)
+    if baselines is None:
+        return torch.arange(V), eye.expand(V, 4, 4).clone()
+    if len(baselines) != V or not all(np.isfinite(b) and b > 0 for b in baselines):
+        raise ValueError(f"baselines: expected {V} positive stereo baselines (m), got {baselines}")
+    right = eye.expand(V, 4, 4).clone()
+    right[:, 0, 3] = torch.as_tensor(np.asarray(baselines, dtype=np.float32))
+    return torch.arange(V).repeat(2), torch.cat([eye.expand(V, 4, 4), right])
+
+
 def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], depth: np.ndarray,
-                      points: np.ndarray, cfg: RefineConfig | None = None) -> RefineResult:
+                      points: np.ndarray, cfg: RefineConfig | None = None, depth_right: np.ndarray | None = None,
+                      baselines: list[float] | None = None) -> RefineResult:
     """Jointly refine V external cameras on robot-depth reprojection L1.
 
     T_init: (V, 4, 4) base-frame extrinsics (camera -> base); depth: (V, F, H, W) observed metric depth
     (0 = invalid); points: (F, P, 3) robot surface points in the base frame at the same F frames.
+    cfg.both_views: depth_right (V, F, H, W) is each pair's right-referenced depth (same intrinsics) and
+    baselines (V,) m the pairs' baselines; the right views supervise the same per-camera update.
+    pixels_per_camera then counts both views of a camera.
     """
     cfg = cfg or RefineConfig()
     T_init = np.asarray(T_init, dtype=np.float64)
@@ -280,20 +309,35 @@ def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], de
                          f"{len(intrinsics)} intrinsics")
     if points.shape[0] != Fn:
         raise ValueError(f"points: expected {Fn} frames (from depth), got {points.shape}")
+    if cfg.both_views:
+        if depth_right is None or baselines is None:
+            raise ValueError("depth_right/baselines: RefineConfig.both_views needs the right-referenced depth "
+                             "and the stereo baselines")
+        if np.shape(depth_right) != np.shape(depth):
+            raise ValueError(f"depth_right: expected the shape of depth {depth.shape}, got {np.shape(depth_right)}")
+        depth = np.concatenate([np.asarray(depth), np.asarray(depth_right)])
+    owner, offset = stereo_views(V, baselines if cfg.both_views else None)
     # float32 is plenty for millimetres at a few metres and halves the work of the inner loop
     T0 = torch.as_tensor(T_init, dtype=torch.float32)
-    K = torch.as_tensor(np.stack([k.K for k in intrinsics]), dtype=torch.float32)
+    # per view (V' = V, or 2V with the right views): intrinsics and observed depth
+    K = torch.as_tensor(np.stack([k.K for k in intrinsics]), dtype=torch.float32)[owner]
     D = torch.as_tensor(np.asarray(depth), dtype=torch.float32)
     P = torch.as_tensor(np.asarray(points), dtype=torch.float32)
+
+    def views(T: torch.Tensor) -> torch.Tensor:  # (V, 4, 4) camera poses -> (V', 4, 4) view poses
+        return T[owner] @ offset
     # Candidate frames, evenly spread: counting robot pixels in every frame of a long episode costs more
     # than the refinement itself and adds frames that look alike.
     cand = np.unique(np.linspace(0, Fn - 1, min(Fn, 3 * cfg.max_frames)).round().astype(int))
     with torch.no_grad():
-        px = robot_pixels(P[cand], T0, K, D[:, cand], cfg)
-        counts = np.zeros((V, len(cand)), dtype=np.int64)
+        px = robot_pixels(P[cand], views(T0), K, D[:, cand], cfg)
+        counts = np.zeros((len(owner), len(cand)), dtype=np.int64)
         np.add.at(counts, (px.cam.numpy(), px.frame.numpy()), 1)
     good = select_frames(counts, cfg.min_pixels)
     frames, counts = cand[good], counts[:, good]
+    per_camera = np.zeros((V, counts.shape[1]), dtype=np.int64)
+    np.add.at(per_camera, owner.numpy(), counts)
+    counts = per_camera
     if len(frames) == 0:
         raise ValueError(f"depth: no frame has >= {cfg.min_pixels} valid robot pixels in every camera "
                          "(lower RefineConfig.min_pixels for small images); the robot is not visible or the "
@@ -303,9 +347,9 @@ def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], de
         frames, counts = frames[pick], counts[:, pick]
     P, D = P[frames], D[:, frames]
     if cfg.solver == "gauss_newton":
-        T, history = _gauss_newton(T0, K, D, P, cfg)
+        T, history = _gauss_newton(T0, K, D, P, cfg, owner, offset)
         with torch.no_grad():
-            after = float(reprojection_l1(robot_pixels(P, T, K, D, cfg)))
+            after = float(reprojection_l1(robot_pixels(P, views(T), K, D, cfg)))
         return RefineResult(T.double().numpy(), frames, history, counts.sum(1).tolist(), history[0], after)
     if cfg.solver != "adam":
         raise ValueError(f"solver: expected 'gauss_newton' or 'adam', got {cfg.solver!r}")
@@ -317,7 +361,7 @@ def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], de
         raise ValueError(f"visibility_every: must be >= 1, got {cfg.visibility_every}")
     for step in range(cfg.iterations):
         opt.zero_grad()
-        T = apply_update(T0, delta, cfg)
+        T = views(apply_update(T0, delta, cfg))
         if step % cfg.visibility_every == 0:
             idx = visible_robot_points(P, T.detach(), K, D, cfg)
         loss = reprojection_l1(robot_pixels_at(P, T, K, D, idx, cfg))
@@ -327,7 +371,7 @@ def refine_extrinsics(T_init: np.ndarray, intrinsics: list[CameraIntrinsics], de
         history.append(float(loss.detach()))
     with torch.no_grad():
         T = apply_update(T0, delta, cfg)
-        after = float(reprojection_l1(robot_pixels(P, T, K, D, cfg)))
+        after = float(reprojection_l1(robot_pixels(P, views(T), K, D, cfg)))
     return RefineResult(T.double().numpy(), frames, history, counts.sum(1).tolist(), history[0] if history else
                         float("nan"), after)
 
@@ -338,10 +382,13 @@ def _truncated_l1(obs: torch.Tensor, z: torch.Tensor, ok: torch.Tensor, gate: fl
     return float(torch.where(ok, (obs - z).abs().clamp_max(gate), torch.full_like(z, gate)).mean())
 
 
-def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.Tensor,
-                  cfg: RefineConfig) -> tuple[torch.Tensor, list[float]]:
-    """Levenberg-Marquardt on the robot-depth L1, per camera (the cameras share no parameter). Shapes as in
-    refine_extrinsics; returns the refined (V, 4, 4) float32 poses and the mean L1 (m) before each step.
+def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.Tensor, cfg: RefineConfig,
+                  owner: torch.Tensor | None = None,
+                  offset: torch.Tensor | None = None) -> tuple[torch.Tensor, list[float]]:
+    """Levenberg-Marquardt on the robot-depth L1, per camera (the cameras share no parameter). T0 (V, 4, 4);
+    K (V', 3, 3) and D (V', F, H, W) per view, view j posed at T[owner[j]] @ offset[j] (see stereo_views;
+    default: one view per camera); P (F, P, 3). Returns the refined (V, 4, 4) float32 camera poses and the
+    mean L1 (m) before each step. A camera's step pools the points of all its views.
 
     Each step: the z-buffer under the current poses picks the supervising points; their residuals
     r = observed - predicted depth and Jacobians wrt a local 6-DoF update T exp(delta) (one backward pass:
@@ -349,14 +396,17 @@ def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.T
     IRLS weights w = 1 / max(|r|, eps) turn the L1 into weighted least squares; the damped normal equations
     (JᵀWJ + λ diag) delta = -JᵀWr give the step, kept only if that camera's L1 (same points) drops."""
     V = T0.shape[0]
+    if owner is None or offset is None:
+        owner, offset = stereo_views(V, None)
     T = T0.clone()
     lam = torch.full((V,), 1e-3, dtype=torch.float64)
     history = []
     for _ in range(cfg.gn_iterations):
-        idx = visible_robot_points(P, T, K, D, cfg)
-        cam = idx[0]
+        idx = visible_robot_points(P, T[owner] @ offset, K, D, cfg)
+        view = idx[0]
+        cam = owner[view]  # (K,) the camera whose update moves each point's view
         dk = torch.zeros(len(cam), 6, dtype=torch.float32, requires_grad=True)
-        obs, z, ok, spread = _depth_at(P, apply_update(T[cam], dk, cfg), K, D, idx, cfg)
+        obs, z, ok, spread = _depth_at(P, apply_update(T[cam], dk, cfg) @ offset[view], K, D, idx, cfg)
         ok = ok & (spread < cfg.gn_tap_jump)  # a linear model of depth holds only on smooth surfaces
         r = torch.where(ok, obs - z, torch.zeros_like(z))
         r.sum().backward()
@@ -381,7 +431,7 @@ def _gauss_newton(T0: torch.Tensor, K: torch.Tensor, D: torch.Tensor, P: torch.T
                 Tv = apply_update(T[v : v + 1], step[None].float(), cfg)
                 with torch.no_grad():
                     sel = tuple(i[m] for i in idx)
-                    o2, z2, ok2, sp2 = _depth_at(P, Tv.expand(int(m.sum()), 4, 4), K, D, sel, cfg)
+                    o2, z2, ok2, sp2 = _depth_at(P, Tv[0] @ offset[view[m]], K, D, sel, cfg)
                     ok2 &= sp2 < cfg.gn_tap_jump
                     l1_new = _truncated_l1(o2, z2, ok2, cfg.gate)
                 if l1_new <= l1_now:

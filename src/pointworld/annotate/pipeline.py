@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from pointworld.annotate.clips import ClipFilterConfig, ClipWindow, filter_windows
-from pointworld.annotate.depth import StereoConfig, stereo_depth
+from pointworld.annotate.depth import StereoConfig, stereo_depth, stereo_depth_right
 from pointworld.annotate.episode import AlignedEpisode, Episode, align_episode, read_episode
 from pointworld.annotate.extrinsics import RefineConfig, refine_extrinsics, robot_points_base, robot_surface
 from pointworld.annotate.postprocess import PostConfig, dbscan_outliers, lift_tracks, normals_over_time
@@ -133,8 +133,13 @@ def load_episode(path: str | Path) -> Episode:
     raise ValueError(f"--episode: {path} holds neither episode.json (pointworld layout) nor trajectory.h5 (DROID raw)")
 
 
-def episode_depth(al: AlignedEpisode, cameras: list[str], cfg: AnnotateConfig, progress=None):
-    """Stereo depth and validity (V, F, H, W) of every aligned frame of the external cameras."""
+def episode_depth(al: AlignedEpisode, cameras: list[str], cfg: AnnotateConfig, progress=None,
+                  reference: str = "left"):
+    """Stereo depth and validity (V, F, H, W) of every aligned frame of the external cameras, per pixel of
+    the left image (reference "left") or of the right one ("right": the both-views refinement's)."""
+    if reference not in ("left", "right"):
+        raise ValueError(f"reference: expected 'left' or 'right', got {reference!r}")
+    fn = stereo_depth if reference == "left" else stereo_depth_right
     ep = al.episode
     c0 = ep.cameras[cameras[0]].intrinsics
     depth = np.zeros((len(cameras), al.num_frames, c0.height, c0.width), np.float32)
@@ -142,36 +147,41 @@ def episode_depth(al: AlignedEpisode, cameras: list[str], cfg: AnnotateConfig, p
     for v, name in enumerate(cameras):
         cam = ep.cameras[name]
         for f in range(al.num_frames):
-            depth[v, f], valid[v, f] = stereo_depth(al.image(name, "left", f), al.image(name, "right", f),
-                                                    cam.intrinsics, cam.baseline, cfg.stereo)
+            depth[v, f], valid[v, f] = fn(al.image(name, "left", f), al.image(name, "right", f),
+                                          cam.intrinsics, cam.baseline, cfg.stereo)
             if progress is not None:
                 progress()
+    return depth, valid
+
+
+def _cached_depth(path: Path | None, al: AlignedEpisode, cams: list[str], cfg: AnnotateConfig, progress: bool,
+                  reference: str) -> tuple[np.ndarray, np.ndarray]:
+    """episode_depth, read from / written to the cache file `path` (None: no cache)."""
+    from tqdm import tqdm
+
+    if path is not None and path.is_file():
+        with reading(path, "depth cache", hint=f"delete {path.name} to recompute it"), \
+                np.load(path, allow_pickle=False) as z:  # damaged: CorruptFileError (issue 15)
+            return z["depth"], z["valid"]
+    desc = "stereo depth" if reference == "left" else "stereo depth (right)"
+    bar = tqdm(total=al.num_frames * len(cams), desc=desc, unit="frame", disable=not progress, dynamic_ncols=True)
+    depth, valid = episode_depth(al, cams, cfg, lambda: bar.update(1), reference)
+    bar.close()
+    if path is not None:
+        with atomic_open(path, "wb") as f:
+            np.savez_compressed(f, depth=depth, valid=valid)
     return depth, valid
 
 
 def prepare_episode(ep: Episode, cfg: AnnotateConfig, work: Path | None = None,
                     progress: bool = False) -> PreparedEpisode:
     """Align, compute depth (cached in work/depth.npz) and extrinsics (cached in work/extrinsics.json)."""
-    from tqdm import tqdm
-
     timings: dict[str, float] = {}
     tic = time.perf_counter()
     al = align_episode(ep, cfg.downsample)
     cams = ep.external_cameras
     emb = get_embodiment(ep.embodiment)
-    depth_path = None if work is None else work / "depth.npz"
-    if depth_path is not None and depth_path.is_file():
-        with reading(depth_path, "depth cache", hint=f"delete {depth_path.name} to recompute it"), \
-                np.load(depth_path, allow_pickle=False) as z:  # damaged: CorruptFileError (issue 15)
-            depth, valid = z["depth"], z["valid"]
-    else:
-        bar = tqdm(total=al.num_frames * len(cams), desc="stereo depth", unit="frame", disable=not progress,
-                   dynamic_ncols=True)
-        depth, valid = episode_depth(al, cams, cfg, lambda: bar.update(1))
-        bar.close()
-        if depth_path is not None:
-            with atomic_open(depth_path, "wb") as f:
-                np.savez_compressed(f, depth=depth, valid=valid)
+    depth, valid = _cached_depth(None if work is None else work / "depth.npz", al, cams, cfg, progress, "left")
     timings["depth"] = time.perf_counter() - tic
     tic = time.perf_counter()
     qpos = emb.full_qpos(al.joints, (1.0 - al.gripper_closed)[:, None])
@@ -183,7 +193,14 @@ def prepare_episode(ep: Episode, cfg: AnnotateConfig, work: Path | None = None,
     elif cfg.refine:
         sample = robot_surface(emb, cfg.refinement.robot_points, cfg.refinement.seed)
         pts = robot_points_base(emb, sample, qpos)
-        res = refine_extrinsics(T_data, [ep.cameras[c].intrinsics for c in cams], depth, pts, cfg.refinement)
+        depth_right = baselines = None
+        if cfg.refinement.both_views:
+            # refinement only: clips use the left-referenced depth (cached as work/depth_right.npz)
+            depth_right = _cached_depth(None if work is None else work / "depth_right.npz", al, cams, cfg,
+                                        progress, "right")[0]
+            baselines = [ep.cameras[c].baseline for c in cams]
+        res = refine_extrinsics(T_data, [ep.cameras[c].intrinsics for c in cams], depth, pts, cfg.refinement,
+                                depth_right=depth_right, baselines=baselines)
         info = dict(source="refined", T_base_cam=res.T_base_cam.tolist(), T_dataset=T_data.tolist(),
                     frames=res.frames.tolist(), l1_before=res.l1_before, l1_after=res.l1_after,
                     pixels_per_camera=res.pixels_per_camera)
