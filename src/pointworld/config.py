@@ -257,6 +257,11 @@ class ModelConfig:
     """With robot_follow_gate: the gate's logit also gets a small MLP of the point's raw normalised scene
     features (distances to the robot at every step, gripper openness, the follow motion), so whether and when a
     point is carried need not pass through the backbone first. False = the gate reads backbone features only."""
+    robot_follow_mixture: bool = False
+    """With robot_follow_gate: the displacement is the mixture g * follow + (1 - g) * head instead of the sum
+    head + g * follow, so a carried point (g ~ 1) copies its robot point's motion and the head's mm-level noise is
+    damped by 1 - g there; with the sum the head had to make up the gate's last few per cent of a 10 cm lift.
+    False = the sum."""
     motion_gate: bool = False
     """Multiply the head's displacement by a per-point, per-step gate m = sigmoid(logit) read like the follow gate
     (backbone features + raw-feature MLP), trained by an auxiliary BCE on whether the point has moved yet

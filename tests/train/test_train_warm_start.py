@@ -127,3 +127,26 @@ def test_motion_gate_warm_starts_open_and_closed_zeroes_the_head(rng, tmp_path):
         new.motion_head.bias.fill_(-50.0)  # closed: only the (gated) follow motion remains
         closed = new(batch)[0]
     torch.testing.assert_close(closed - batch.scene_points[None], gated_follow, atol=1e-6, rtol=0)
+
+
+def test_follow_mixture_blends_head_and_robot_motion_by_the_gate(rng, tmp_path):
+    cfg = fast_config(horizon=3, robot_follow_features=True, robot_follow_gate=True)
+    torch.manual_seed(0)
+    summed = PointWorldModel(cfg).eval()
+    path = tmp_path / "sum.safetensors"
+    save_checkpoint(path, summed.state_dict(), None, {"step": 1, "model": model_spec("pointworld", cfg)})
+    mixed = PointWorldModel(dataclasses.replace(cfg, robot_follow_mixture=True)).eval()
+    assert warm_start(mixed, path)["added"] == []  # the same parameters, another way of combining them
+    batch = collate_clips([random_flow_clip(rng, num_points=60, horizon=3)])
+    x0 = batch.scene_points[None]
+    follow = robot_follow_displacements(batch).view(-1, 3, 3).permute(1, 0, 2)  # (H, N, 3)
+    with torch.no_grad():
+        for model in (summed, mixed):
+            model.gate_head.bias.fill_(0.03)  # g = sigmoid(10 x 0.03) = 0.574 everywhere
+        g = torch.sigmoid(torch.tensor(0.3))
+        head = summed(batch)[0] - x0 - g * follow  # the head's own displacement
+        torch.testing.assert_close(mixed(batch)[0] - x0, g * follow + (1 - g) * head, atol=1e-6, rtol=1e-5)
+        mixed.gate_head.bias.fill_(50.0)  # fully open: exactly the nearest robot point's motion, no head
+        torch.testing.assert_close(mixed(batch)[0] - x0, follow, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="robot_follow_gate"):
+        PointWorldModel(dataclasses.replace(cfg, robot_follow_gate=False, robot_follow_mixture=True))

@@ -164,6 +164,8 @@ class PointWorldModel(nn.Module):
             self.gate_head = nn.Linear(c, cfg.horizon)
             nn.init.zeros_(self.gate_head.weight)
             nn.init.constant_(self.gate_head.bias, GATE_INIT_BIAS / GATE_GAIN)
+        if cfg.robot_follow_mixture and not cfg.robot_follow_gate:
+            raise ValueError("robot_follow_mixture: mixes by the follow gate, so it needs robot_follow_gate")
         if cfg.robot_follow_gate_inputs:
             if not cfg.robot_follow_gate:
                 raise ValueError("robot_follow_gate_inputs: needs robot_follow_gate (it feeds that gate)")
@@ -223,7 +225,9 @@ class PointWorldModel(nn.Module):
             mlp = self.gate_mlp if cfg.robot_follow_gate_inputs else None
             aux["follow_logit"] = _gate_logit(self.gate_head, mlp, feat, scene_feat, displacement.dtype)
             aux["follow"] = follow.view(n, H, 3).permute(1, 0, 2)  # (H, N, 3)
-            displacement = displacement + torch.sigmoid(aux["follow_logit"])[..., None] * aux["follow"]
+            g = torch.sigmoid(aux["follow_logit"])[..., None]
+            own = (1 - g) * displacement if cfg.robot_follow_mixture else displacement
+            displacement = own + g * aux["follow"]
         self.gate_aux = aux if self.training and aux else None
         log_variance = out[..., 3].T.contiguous()  # (H, N)
         return batch.scene_points[None] + displacement, log_variance

@@ -77,6 +77,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot-follow-gate-inputs", action="store_true",
                    help="PointWorld: the gate also reads the raw scene features (robot distances, openness) "
                         "through a small MLP; needs --robot-follow-gate")
+    p.add_argument("--robot-follow-mixture", action="store_true",
+                   help="PointWorld: displacement = g * follow + (1 - g) * head instead of head + g * follow, so "
+                        "carried points copy the robot's motion exactly; needs --robot-follow-gate")
     p.add_argument("--gate-loss-weight", type=float, default=LossConfig().gate_weight,
                    help="weight of the auxiliary gate loss (BCE against the share of the robot's motion the "
                         "ground truth follows; needs --robot-follow-gate); 0 = off")
@@ -148,6 +151,8 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         raise ValueError("--motion-loss-weight: the motion loss needs --motion-gate")
     if not args.robot_token_cell >= 0:
         raise ValueError(f"--robot-token-cell: must be a non-negative length in metres, got {args.robot_token_cell}")
+    if args.robot_follow_mixture and not args.robot_follow_gate:
+        raise ValueError("--robot-follow-mixture: mixes by the follow gate, so it needs --robot-follow-gate")
     if args.robot_follow_gate_inputs and not args.robot_follow_gate:
         raise ValueError("--robot-follow-gate-inputs: feeds the gate, so it needs --robot-follow-gate")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
@@ -207,6 +212,7 @@ def run_train(args: argparse.Namespace) -> int:
         model_cfg = dataclasses.replace(base, robot_follow_features=args.robot_follow_features,
                                         robot_follow_gate=args.robot_follow_gate,
                                         robot_follow_gate_inputs=args.robot_follow_gate_inputs,
+                                        robot_follow_mixture=args.robot_follow_mixture,
                                         motion_gate=args.motion_gate, robot_token_cell=args.robot_token_cell)
     if args.init_from and not Path(args.init_from).exists():
         raise FileNotFoundError(f"--init-from: no such checkpoint file or run folder {args.init_from}")
