@@ -40,7 +40,8 @@ class StereoConfig:
     """Depth beyond this (m) is invalid (A.5.1)."""
     mode: str = "sgbm_3way"
     """OpenCV's path aggregation: 'sgbm_3way' (the fast default), 'sgbm' (5 paths), 'hh' (8 paths, full
-    DP) or 'hh4'. Paths in all 8 directions treat the two sides of an object alike."""
+    DP) or 'hh4'. 'hh' is ~3x slower here; on 15 held-out sim episodes its refined extrinsics were no
+    better (28 of 30 cameras within 5 mm / 0.5 deg either way, different misses)."""
 
 
 _MODES = {"sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "sgbm": cv2.STEREO_SGBM_MODE_SGBM,

@@ -94,7 +94,10 @@ class RefineConfig:
     with the rectified baseline, +baseline along the left camera's x axis), one 6-DoF update per camera
     shared by the two. Stereo's errors at the robot's silhouette (half-occlusions, fattening) sit on one
     horizontal side of the robot in each map and on opposite sides in the two, so their pull on the pose
-    cancels to first order. Needs refine_extrinsics(depth_right=..., baselines=...)."""
+    cancels to first order. Needs refine_extrinsics(depth_right=..., baselines=...). Off: on 15 held-out
+    sim episodes (seeds 221-223, 231-236, 241-246) it fixed the left view's two misses but made five others
+    (25 instead of 28 of 30 cameras within 5 mm / 0.5 deg, worst 9.2 mm): SGBM's fattening runs all round
+    the robot (up and down as much as sideways) and the right-referenced map has biases of its own."""
 
 
 def robot_surface(embodiment: Embodiment, num_points: int, seed: int = 0) -> SurfaceSample:
