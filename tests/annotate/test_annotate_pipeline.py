@@ -18,9 +18,11 @@ from pointworld.annotate.pipeline import (
     AnnotateConfig,
     annotate,
     annotate_clip,
+    config_json,
     merge_shards,
     prepare_episode,
     select_windows,
+    with_new_defaults,
 )
 from pointworld.annotate.tracking import TrackConfig
 from pointworld.data.shards import load_manifest, read_shards
@@ -157,3 +159,15 @@ def test_bad_episode_folder(tmp_path):
     with pytest.raises(ValueError, match="neither episode.json"):
         annotate([tmp_path / "empty"], tmp_path / "out", CFG, progress=False)
     assert json.dumps(dataclasses.asdict(CFG))  # the config is JSON-serialisable (stored for resume checks)
+
+
+def test_a_run_recorded_before_new_settings_resumes_unless_they_change():
+    current = config_json(AnnotateConfig())
+    older = json.loads(json.dumps(current))  # as written by a version without two of today's settings
+    del older["refinement"]["both_views"]
+    del older["stereo"]["mode"]
+    assert with_new_defaults(older, current) == current  # the same run: it resumes
+    changed = config_json(AnnotateConfig(refinement=RefineConfig(min_pixels=1000, both_views=True)))
+    assert with_new_defaults(older, current) != changed  # a new setting away from its default: a new --out
+    older["stereo"]["block_size"] += 2  # and a recorded setting that differs is never overwritten
+    assert with_new_defaults(older, current)["stereo"]["block_size"] == current["stereo"]["block_size"] + 2

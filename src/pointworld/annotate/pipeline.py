@@ -82,6 +82,18 @@ def config_json(cfg: AnnotateConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+def with_new_defaults(started: dict, defaults: dict) -> dict:
+    """A run's recorded config with the settings added to AnnotateConfig since it started filled in at their
+    defaults (nested), so a newer version resumes it unless the new settings are changed from their defaults."""
+    out = dict(started)
+    for key, value in defaults.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(value, dict) and isinstance(out[key], dict):
+            out[key] = with_new_defaults(out[key], value)
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 # per-episode preparation: depth, extrinsics, masks
 
@@ -333,7 +345,7 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
     if cfg_path.is_file():
         with reading(cfg_path, "annotation config", hint="delete it to annotate the episode again"):
             started = json.loads(cfg_path.read_text(encoding="utf-8"))
-    if cfg_path.is_file() and started != config_json(cfg):
+    if cfg_path.is_file() and with_new_defaults(started, config_json(AnnotateConfig())) != config_json(cfg):
         raise ValueError(f"{out}: was started with another configuration ({cfg_path}); use a new --out")
     atomic_write_text(cfg_path, json.dumps(config_json(cfg), indent=1, sort_keys=True) + "\n")
     prep = prepare_episode(ep, cfg, work, progress)
