@@ -199,3 +199,26 @@ $PY recipes/results_table.py "$WORK/eval4_test_s11.json"
 $PY recipes/ship_checkpoint.py --run "$WORK/pw_stage4c" --eval "$WORK/eval4_test_s11.json" --work "$WORK" \
     --recipe recipes/train_tiny.sh --data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" \
     "$WORK/data/train_s6" --out src/pointworld/checkpoints/tiny
+
+# ------------------------------------------------------------------------------------------------------------
+# Stage 5 (issue 11, the model shipped now): the follow mixture. Reading stage 4c's outputs on validation grasp_lift
+# clips: the follow gate sat at ~0.94 on carried points (truth ~0.99 after the first step) and the head made up the
+# rest, with mm-level noise: the model's error there was 2.7 mm against 1.55 for copying the nearest robot point's
+# motion outright, and 0.8 for copying the true share of it.
+#   --robot-follow-mixture   displacement = g * follow + (1 - g) * head instead of head + g * follow, so a carried
+#                            point (g ~ 1) copies its robot point's motion and the head is damped by 1 - g there.
+#                            Same parameters as stage 4c (warm start copies them all; the function changes).
+#  15. 2000 steps from stage 4c at lr 2e-4 on train_s6 alone (the only training folder this session had on disk:
+#      an i.i.d. draw of the same generator, 512 clips), then evaluation and shipping as in step 9.
+stage5=(--preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs --robot-follow-mixture
+        --gate-loss-weight 1.0 --gate-balanced --motion-gate --motion-loss-weight 0.2 --robot-token-cell 0.03
+        --data "$WORK/data/train_s6" --batch-size $BATCH --checkpoint-every 100 --log-every 10 --no-progress --json)
+$PW train "${stage5[@]}" --init-from "$WORK/pw_stage4c" --out "$WORK/pw_stage5" --lr 2e-4 --warmup-steps 50 \
+    --steps 2000 > "$WORK/train_pw_stage5.json" 2>> "$WORK/train_pw_stage5.log"
+$PW eval --checkpoint "$WORK/pw_stage5" --data "$WORK/data/val_s3" --max-clips 64 --baselines zero_motion,gripper_follow \
+    --json > "$WORK/eval_val64_pw_stage5.json"
+$PW eval --checkpoint "$WORK/pw_stage5" --data "$WORK/data/test_s11" --baselines zero_motion,gripper_follow,gbnd \
+    --json > "$WORK/eval5_test_s11.json"
+$PY recipes/results_table.py "$WORK/eval5_test_s11.json"
+$PY recipes/ship_checkpoint.py --run "$WORK/pw_stage5" --eval "$WORK/eval5_test_s11.json" --work "$WORK" \
+    --recipe recipes/train_tiny.sh --data "$WORK/data/train_s6" --out src/pointworld/checkpoints/tiny
