@@ -123,6 +123,14 @@ def run_case(preset: str, num_points: int, num_robot: int, device: str, repeats:
     }  # fmt: skip
 
 
+def candidate_flows(robot, k: int, sigma: float = 0.01, seed: int = 2) -> list:
+    """K candidate robot motions of one scene: the clip's robot flow shifted by a per-candidate offset ~ N(0, sigma)
+    metres per axis, as an MPPI sample spreads around its nominal. The spread does not grow with K (an earlier
+    2 mm x i shift put candidate 255 51 cm away, stretching its clip's box and slowing the kernel map at large K)."""
+    offsets = np.random.default_rng(seed).normal(scale=sigma, size=(k, 1, 1, 3)).astype(np.float32)
+    return [dataclasses.replace(robot, positions=robot.positions + offsets[i]) for i in range(k)]
+
+
 def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], device: str, precision: str,
                 max_batch: int, repeats: int = 1, robot_token_cell: float = 0.0) -> list[dict]:  # fmt: skip
     """Throughput of WorldModel.predict with K candidate robot motions for one scene (max_batch per forward).
@@ -140,8 +148,7 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
     rows = []
     wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch)
     for k in ks:
-        flows = [dataclasses.replace(clip.robot, positions=clip.robot.positions + np.float32(0.002 * i))
-                 for i in range(k)]  # fmt: skip
+        flows = candidate_flows(clip.robot, k)
         wm.predict(clip.scene, flows[: min(k, max_batch)])  # warm-up at this batch size
         mm = matmul_seconds(device=device)
         wall, cpu = [], []
@@ -186,7 +193,7 @@ def main() -> None:
     ap.add_argument("--case", help=argparse.SUPPRESS)  # internal: one case in a subprocess
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    from pointworld.model.precision import resolve_precision
+    from pointworld.model.precision import bf16_support, resolve_precision
 
     precision = resolve_precision("bf16" if args.bf16 else args.precision, args.device)
     if args.case:
@@ -200,7 +207,9 @@ def main() -> None:
         "threads": torch.get_num_threads(),
         "precision": precision,
         "matmul_2048_gflops_per_s": matmul_gflops(torch.device(args.device)),
-        "matmul_2048_bf16_gflops_per_s": matmul_gflops(torch.device(args.device), dtype=torch.bfloat16),
+        # None where the CPU lacks bf16 units: emulated, a 2048^3 bf16 matmul takes minutes and measures nothing
+        "matmul_2048_bf16_gflops_per_s": (matmul_gflops(torch.device(args.device), dtype=torch.bfloat16)
+                                          if bf16_support(args.device)[0] else None),
         "forward": [],
     }
     for preset in ([] if args.skip_forward else args.presets.split(",")):
