@@ -11,13 +11,14 @@ from collections.abc import Callable
 
 
 def matmul_seconds(n: int = 2048, repeats: int = 3, clock: Callable[[], float] = time.perf_counter,
-                   device: str = "cpu") -> float:  # fmt: skip
-    """Median seconds of one n^3 float32 matmul on `device` by `clock` (wall time by default; time.process_time
-    for process CPU time), after one untimed warm-up product."""
+                   device: str = "cpu", dtype=None) -> float:  # fmt: skip
+    """Median seconds of one n^3 matmul on `device` by `clock` (wall time by default; time.process_time for
+    process CPU time), after one untimed warm-up product. dtype: a torch dtype (default float32)."""
     import torch
 
     dev = torch.device(device)
-    a, b = torch.randn(n, n, device=dev), torch.randn(n, n, device=dev)
+    dtype = dtype or torch.float32
+    a, b = torch.randn(n, n, device=dev).to(dtype), torch.randn(n, n, device=dev).to(dtype)
     a @ b
     times = []
     for _ in range(repeats):

@@ -53,9 +53,8 @@ def _timed(fn, device: torch.device, repeats: int) -> list[float]:
 
 
 def matmul_gflops(device: torch.device, n: int = 2048, repeats: int = 5, dtype: torch.dtype = torch.float32) -> float:
-    a, b = torch.randn(n, n, device=device).to(dtype), torch.randn(n, n, device=device).to(dtype)
-    a @ b
-    return 2 * n**3 / min(_timed(lambda: a @ b, device, repeats)) / 1e9
+    """The n^3 matmul's rate from its median wall time (matmul_unit)."""
+    return 2 * n**3 / matmul_seconds(n, repeats, device=str(device), dtype=dtype) / 1e9
 
 
 def make_clip(rng: np.random.Generator, num_points: int, num_robot: int, horizon: int):
