@@ -36,8 +36,8 @@ def register(sub) -> None:
                    help="robot pixels a camera-frame needs for refinement (default 1000; A.5.2 uses 2000 at DROID's "
                         "full resolution)")
     p.add_argument("--both-views", action=argparse.BooleanOptionalAction, default=None,
-                   help="refine on both views of each stereo pair (left- and right-referenced depth; cancels "
-                        "stereo's one-sided silhouette errors); default: RefineConfig.both_views")
+                   help="refine on both views of each stereo pair (left- and right-referenced depth); off by "
+                        "default (RefineConfig.both_views: on held-out sim episodes it was no better)")
     p.add_argument("--stereo-mode", choices=("sgbm_3way", "sgbm", "hh", "hh4"), default=None,
                    help="OpenCV SGBM path aggregation (default: StereoConfig.mode, sgbm_3way)")
     p.add_argument("--clips", type=int, default=4, help="metrics: kept windows to score track errors on")

@@ -15,9 +15,8 @@ image as well as along the optical axis. Supervision: observed depth in [0.3, 2.
 `gate` (pixels where a scene object hides the robot, or the robot's silhouette spills onto background);
 camera-frame pairs with fewer than `min_pixels` robot pixels are dropped before refinement (for every
 camera, as A.5.2).
-RefineConfig.both_views adds each pair's right view (right-referenced depth, the right camera posed by the
-left pose and the baseline) to the same per-camera update: stereo's silhouette errors fall on opposite
-sides of the robot in the two maps.
+RefineConfig.both_views (off by default) adds each pair's right view (right-referenced depth, the right camera
+posed by the left pose and the baseline) to the same per-camera update.
 Parameters are scaled (1 unit = 1 cm, 1 degree) so one learning rate suits both.
 """
 
@@ -92,9 +91,9 @@ class RefineConfig:
     """Supervise each external camera with both views of its stereo pair: the left-referenced depth seen
     from the left camera and the right-referenced depth seen from the right camera (the left pose composed
     with the rectified baseline, +baseline along the left camera's x axis), one 6-DoF update per camera
-    shared by the two. Stereo's errors at the robot's silhouette (half-occlusions, fattening) sit on one
-    horizontal side of the robot in each map and on opposite sides in the two, so their pull on the pose
-    cancels to first order. Needs refine_extrinsics(depth_right=..., baselines=...). Off: on 15 held-out
+    shared by the two. The idea: the one-sided part of stereo's errors at the robot's silhouette (half-
+    occlusions) sits on opposite sides in the two maps, so its pull on the pose would cancel. Needs
+    refine_extrinsics(depth_right=..., baselines=...). Off, as measured: on 15 held-out
     sim episodes (seeds 221-223, 231-236, 241-246) it fixed the left view's two misses but made five others
     (25 instead of 28 of 30 cameras within 5 mm / 0.5 deg, worst 9.2 mm): SGBM's fattening runs all round
     the robot (up and down as much as sideways) and the right-referenced map has biases of its own."""
