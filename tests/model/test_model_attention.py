@@ -25,8 +25,20 @@ def test_clip_smaller_than_a_patch_equals_full_attention(n):
     x = torch.randn(n, 16)
     order = torch.randperm(n)
     patches = build_patches(order, torch.zeros(n, dtype=torch.int64), 1, patch_size=32)
-    assert patches.gather.shape == (1, 32) and patches.key_mask is not None
+    # the only clip is smaller than a patch: the patch shrinks to it, so there is no padding to mask
+    assert patches.gather.shape == (1, n) and patches.key_mask is None
     torch.testing.assert_close(attn(x, patches), reference(attn, x), rtol=1e-5, atol=1e-6)
+
+
+def test_patches_shrink_to_the_largest_clip_and_mask_the_smaller_ones():
+    sizes = [5, 20, 3]
+    batch = torch.cat([torch.full((s,), b) for b, s in enumerate(sizes)])
+    p = build_patches(torch.arange(len(batch)), batch, 3, patch_size=32)
+    assert p.gather.shape == (3, 20)  # not 32: no clip fills a patch
+    assert p.key_mask is not None and p.key_mask.view(3, 20).sum(1).tolist() == sizes
+    # a clip that fills a patch keeps the patch size
+    p = build_patches(torch.arange(len(batch)), batch, 3, patch_size=8)
+    assert p.gather.shape[1] == 8
 
 
 def test_patch_layout_with_overlapping_last_patch():

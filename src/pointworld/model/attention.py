@@ -6,8 +6,9 @@ exists only here, inside the attention, and never changes a result:
   overlaps the previous patch instead of holding padding (every patch is full, no mask needed). Each
   point takes its output from the one patch that owns it (points of the overlap from the earlier patch,
   the rest from the last);
-- a clip with 0 < n < P points gets one patch of n real points plus P - n padding slots that are masked
-  out of the keys, which equals attention over exactly those n points.
+- a clip with 0 < n < P points gets one patch of n real points plus padding slots that are masked out of
+  the keys, which equals attention over exactly those n points. Where every clip has fewer than P points
+  (the coarse levels), the patch size is the largest clip's n, so that clip needs no padding at all.
 Attention runs through `scaled_dot_product_attention`, so GPUs use their fused kernels.
 """
 
@@ -42,8 +43,10 @@ def build_patches(order: torch.Tensor, batch_sorted: torch.Tensor, num_clips: in
     batch_sorted: (N,) clip index of each sorted position; patch_size: P.
     """
     device = order.device
-    P = patch_size
     counts = torch.bincount(batch_sorted, minlength=num_clips)  # (B,)
+    # Where no clip fills a patch (the coarse levels), patches shrink to the largest clip: attention over a
+    # clip's n points is the same whatever the padding, and padding to P would cost (P / n)^2 more.
+    P = max(1, min(patch_size, int(counts.max()) if counts.numel() else patch_size))
     starts = torch.cumsum(counts, 0) - counts  # (B,) first sorted position of each clip
     per_clip = (counts + P - 1) // P  # (B,) patches per clip (0 for empty clips)
     num_patches = int(per_clip.sum())
