@@ -194,6 +194,27 @@ def test_pointworld_model_trains_with_fitted_normalization(tmp_path):
     torch.testing.assert_close(loaded.scene_std, saved["scene_std"])
 
 
+def test_a_data_worker_does_not_change_training(tmp_path):
+    """--workers 1 trains the same model as --workers 0. Starting the worker iterator used to draw its seed from
+    torch's global RNG right after the trainer seeded it for the step, which shifted the model's random order
+    shuffling and DropPath on the first step of every epoch (the loss differed by ~3 % there)."""
+    pytest.importorskip("pointworld.model.pointworld")
+    rng = np.random.default_rng(5)
+    # more points than the tiny model's 128-point patches: only then does the shuffled order change the output
+    clips = [random_flow_clip(rng, num_points=400, num_robot=12, horizon=3, domain="sim") for _ in range(5)]
+    losses = []
+    for workers in (0, 1):
+        # no normalization fit: the stream opens inside step 1 (as with --init-from), and again in step 3
+        cfg = _cfg(model="pointworld", preset="tiny", steps=3, normalization_clips=0, domain_weights=(),
+                   num_workers=workers, checkpoint_every=100)
+        out = tmp_path / f"w{workers}"
+        Trainer(cfg, out, [ClipListDataset(clips, seed=3)], horizon=3, progress=False, device="cpu").run()
+        with open(out / "log.csv") as f:
+            losses.append([float(r["loss"]) for r in csv.DictReader(f)])
+    assert len(losses[0]) == 3
+    assert losses[0] == losses[1]
+
+
 def test_autoregressive_training_modes_run_a_one_step_model(tmp_path):
     from pointworld.config import EvalConfig
     from pointworld.eval.runner import evaluate_models, make_strategy

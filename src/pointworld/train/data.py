@@ -12,6 +12,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
+import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
@@ -84,7 +85,13 @@ class ClipStream:
         if skip:
             self.source.advance(skip)
         if self.num_workers > 0:
-            loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers, collate_fn=_identity)
+            # Starting a worker iterator draws the workers' base seed from the generator it is given, by default
+            # torch's global one. The trainer seeds that per step for the model's own randomness (order
+            # shuffling, DropPath), so the draw would shift the model's random numbers on every step that opens
+            # an epoch: step 1 trained differently with --workers 1 than with 0. The clips themselves are
+            # seeded by index (ShardDataset.sample_rng), so the workers' torch seed does not matter to them.
+            loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers, collate_fn=_identity,
+                                generator=torch.Generator().manual_seed(self.epoch))
             return iter(loader)
         return iter(self.source)
 
