@@ -13,8 +13,10 @@ warm-up; the JSON holds medians and minimums of both wall time and process CPU t
 steadier on a shared machine), each also divided by the same process's median 2048^3 float32 matmul time
 ("units"), so numbers from noisy runs and other machines compare. fwd is under inference mode (eval mode, as
 for inference); fwd_bwd is training mode (order shuffling and drop path on) and includes serialization and the
-kernel maps, which a training step pays too. bf16 is CPU autocast (pointworld.model.precision); it is skipped
-with a note where the CPU lacks AMX / AVX-512 BF16.
+kernel maps, which a training step pays too. gemm_floor_units is the step's GEMM flops (torch's flop counter;
+CPU flash attention is not counted) at the 2048^3 matmul's rate: what those GEMMs alone would cost at that
+matmul's efficiency, a floor for any implementation that does them. bf16 is CPU autocast
+(pointworld.model.precision); it is skipped with a note where the CPU lacks AMX / AVX-512 BF16.
 """
 
 from __future__ import annotations
@@ -109,8 +111,12 @@ def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
             else:
                 model(feat, level).float().square().mean().backward()
 
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        step()  # warm-up, counting the GEMM flops (mm / addmm / bmm; CPU flash attention is not counted)
+    gemm_flop = counter.get_total_flops()
     mm_before = matmul_seconds()
-    step()  # warm-up
     wall, cpu = _clock(step, repeats)
     mm_after = matmul_seconds()
     mm_wall = statistics.median([mm_before["wall_s"], mm_after["wall_s"]])
@@ -122,6 +128,8 @@ def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
         "cpu_s_median": statistics.median(cpu), "cpu_s_min": min(cpu),
         "matmul_fp32_wall_s": mm_wall, "matmul_fp32_cpu_s": mm_cpu,
         "units_wall_median": statistics.median(wall) / mm_wall, "units_cpu_median": statistics.median(cpu) / mm_cpu,
+        # the step's GEMMs at the 2048^3 matmul's own rate: a floor no implementation of these GEMMs goes under
+        "gemm_gflop": gemm_flop / 1e9, "gemm_floor_units": gemm_flop / (2 * 2048**3),
     }  # fmt: skip
     ref = REFERENCE_UNITS.get(mode, {}).get(num_points)
     if ref is not None:
