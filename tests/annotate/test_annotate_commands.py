@@ -38,3 +38,5 @@ def test_annotate_refinement_flags_reach_the_config():
     assert cfg("--both-views").refinement.both_views is True
     assert cfg("--no-both-views").refinement.both_views is False
     assert cfg("--stereo-mode", "hh").stereo.mode == "hh"
+    assert cfg().stereo.edge_fix is False
+    assert cfg("--edge-fix").stereo.edge_fix is True and cfg("--no-edge-fix").stereo.edge_fix is False

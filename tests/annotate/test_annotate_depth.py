@@ -1,10 +1,19 @@
 """SGBM depth against exact synthetic truth: a textured fronto-parallel plane; a textured strip in front of
-a textured wall, seen from the left and from the right camera."""
+a textured wall, seen from the left and from the right camera; the edge fix on a textured square in front of
+a textured plane."""
 
+import cv2
 import numpy as np
 import pytest
 
-from pointworld.annotate.depth import StereoConfig, sanitize_depth, stereo_depth, stereo_depth_right
+from pointworld.annotate.depth import (
+    StereoConfig,
+    edge_fix_disparity,
+    sanitize_depth,
+    sgbm_disparity,
+    stereo_depth,
+    stereo_depth_right,
+)
 from pointworld.types import CameraIntrinsics
 from tests.annotate.helpers import texture
 
@@ -119,3 +128,80 @@ def test_stereo_modes():
         assert np.median(np.abs(depth[10:-10, 40:-10][core] - 1.2)) < 0.03, mode
     with pytest.raises(ValueError, match="mode: expected one of"):
         stereo_depth(left, right, intr, b, StereoConfig(num_disparities=32, mode="census"))
+
+
+def _square_scene(h: int, w: int, d_fg: float, d_bg: float, box: tuple[int, int, int, int], seed: int):
+    """A rectified pair of a textured square (rows box[0]:box[1], left-image columns box[2]:box[3], disparity
+    d_fg) in front of a textured plane (disparity d_bg), rendered by shifting each surface's texture by its
+    disparity (a left pixel u shows at u - d in the right image; linear interpolation for the sub-pixel part).
+    Returns left, right (h, w, 3) uint8, the exact left disparity (h, w) and the square's mask (h, w)."""
+    rng = np.random.default_rng(seed)
+    pad = 40
+    tex_bg, tex_fg = (texture(rng, h, w + 2 * pad).astype(np.float32) for _ in range(2))
+    y0, y1, x0, x1 = box
+
+    def sample(tex, u):  # texture columns indexed by left-image column u
+        s = u + pad
+        i0 = np.floor(s).astype(int)
+        a = (s - i0)[None, :, None]
+        return (1 - a) * tex[:, i0] + a * tex[:, i0 + 1]
+
+    x = np.arange(w, dtype=np.float64)
+    rows = ((np.arange(h) >= y0) & (np.arange(h) < y1))[:, None]
+    on_left = rows & ((x >= x0) & (x < x1))[None, :]
+    on_right = rows & ((x + d_fg >= x0) & (x + d_fg < x1))[None, :]  # right column x shows left column x + d
+    left = np.where(on_left[..., None], sample(tex_fg, x), sample(tex_bg, x))
+    right = np.where(on_right[..., None], sample(tex_fg, x + d_fg), sample(tex_bg, x + d_bg))
+    disparity = np.where(on_left, d_fg, d_bg).astype(np.float32)
+    return left.round().astype(np.uint8), right.round().astype(np.uint8), disparity, on_left
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_edge_fix_shrinks_the_fattening_band(seed):
+    """SGBM's 5x5 block straddles the square's edge, so disparities within a few pixels of it are off (the
+    square's spread onto the plane, the plane's pulled into the square). edge_fix re-decides them with
+    one-sided 3x3 windows: measured against the exact disparity, the gross errors (> 1 px) within 3 px of
+    the silhouette nearly vanish and the mean error there drops several-fold."""
+    h, w = 100, 200
+    left, right, truth, square = _square_scene(h, w, 20.4, 10.3, (30, 70, 100, 150), seed)
+    k = np.ones((7, 7), np.uint8)
+    band = (cv2.dilate(square.astype(np.uint8), k) > 0) & ~(cv2.erode(square.astype(np.uint8), k) > 0)
+    band[:, :40] = False  # SGBM matches nothing in the first num_disparities columns
+    stats = {}
+    for fix in (False, True):
+        disp = sgbm_disparity(left, right, StereoConfig(num_disparities=32, edge_fix=fix))
+        ok = band & (disp > 0)
+        err = np.abs(disp - truth)[ok]
+        stats[fix] = dict(gross=int((err > 1.0).sum()), mean=float(err.mean()), valid=ok.sum() / band.sum())
+    assert stats[False]["gross"] > 30  # the band the fix is for exists
+    assert stats[True]["gross"] <= 0.1 * stats[False]["gross"]
+    assert stats[True]["mean"] < 0.3 * stats[False]["mean"]
+    assert stats[True]["mean"] < 0.2  # px
+    assert stats[True]["valid"] > 0.8  # it re-decides, it does not just drop the band
+
+
+def test_edge_fix_is_off_by_default_and_local():
+    """The default is SGBM's own disparity, untouched; with the fix, pixels farther than edge_radius from any
+    disparity jump or invalid pixel of SGBM's map keep it."""
+    left, right, truth, square = _square_scene(100, 200, 20.4, 10.3, (30, 70, 100, 150), 5)
+    assert StereoConfig().edge_fix is False
+    b = StereoConfig().block_size
+    raw = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=32, blockSize=b, P1=8 * 3 * b * b, P2=32 * 3 * b * b, disp12MaxDiff=1,
+        uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    ).compute(left, right).astype(np.float32) / 16.0
+    default = sgbm_disparity(left, right, StereoConfig(num_disparities=32))
+    np.testing.assert_array_equal(default, raw)
+    fixed = sgbm_disparity(left, right, StereoConfig(num_disparities=32, edge_fix=True))
+    jump = default <= 0
+    jump[:, 1:] |= np.abs(np.diff(default, axis=1)) > StereoConfig().edge_jump
+    jump[1:] |= np.abs(np.diff(default, axis=0)) > StereoConfig().edge_jump
+    far = ~(cv2.dilate(jump.astype(np.uint8), np.ones((11, 11), np.uint8)) > 0)
+    assert far.mean() > 0.5
+    np.testing.assert_array_equal(fixed[far], default[far])
+    # through stereo_depth as well (the path the pipeline takes)
+    intr = CameraIntrinsics(120.0, 120.0, 99.5, 49.5, 200, 100)
+    d_fix, v_fix = stereo_depth(left, right, intr, 0.12, StereoConfig(num_disparities=32, edge_fix=True))
+    np.testing.assert_allclose(d_fix[v_fix], 120.0 * 0.12 / fixed[v_fix], rtol=1e-5)
+    with pytest.raises(ValueError, match="edge_radius"):
+        edge_fix_disparity(left, right, default, StereoConfig(edge_radius=0))

@@ -2,7 +2,7 @@
 see pointworld.sim.episode_commands for `pointworld sim episode`.
 
     pointworld annotate --episode EP [EP ...] --out SHARDS [--rank R --world-size W] [--max-clips N]
-        [--(no-)both-views] [--stereo-mode M]
+        [--(no-)both-views] [--stereo-mode M] [--(no-)edge-fix]
     pointworld annotate merge --out SHARDS
     pointworld annotate metrics --episode EP [--clips N] [--json]
 """
@@ -40,6 +40,9 @@ def register(sub) -> None:
                         "default (RefineConfig.both_views: on held-out sim episodes it was no better)")
     p.add_argument("--stereo-mode", choices=("sgbm_3way", "sgbm", "hh", "hh4"), default=None,
                    help="OpenCV SGBM path aggregation (default: StereoConfig.mode, sgbm_3way)")
+    p.add_argument("--edge-fix", action=argparse.BooleanOptionalAction, default=None,
+                   help="re-decide SGBM's disparity near depth edges with one-sided 3x3 windows "
+                        "(StereoConfig.edge_fix; default: off)")
     p.add_argument("--clips", type=int, default=4, help="metrics: kept windows to score track errors on")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -62,6 +65,8 @@ def _config(args: argparse.Namespace):
                                                                       min_pixels=args.min_robot_pixels))
     if args.stereo_mode is not None:
         cfg = dataclasses.replace(cfg, stereo=dataclasses.replace(cfg.stereo, mode=args.stereo_mode))
+    if args.edge_fix is not None:
+        cfg = dataclasses.replace(cfg, stereo=dataclasses.replace(cfg.stereo, edge_fix=args.edge_fix))
     if args.both_views is not None:
         cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement, both_views=args.both_views))
     return cfg
