@@ -347,7 +347,10 @@ class FlowClip:
     scene: SceneState at t = 0; robot: RobotFlows with T = H + 1 frames (in the same frame as
     scene.points); future_positions: optional (H, N, 3) float32 ground truth for t = 1..H;
     visibility: optional (H, N) bool, whether each ground-truth position is supervised;
-    views: the RGB-D views the scene came from (for 2D encoders), possibly empty.
+    views: the RGB-D views the scene came from (for 2D encoders), possibly empty;
+    robot_distance: optional (T, N) float32 distance of each scene point to the nearest robot point at each
+    frame (Table 2's d_t), precomputed by a training data worker (pointworld.data.features.with_robot_distance)
+    so that the model does not compute it; None: the model does.
     """
 
     scene: SceneState
@@ -358,6 +361,7 @@ class FlowClip:
     views: tuple[RGBDView, ...] = ()
     clip_id: str = ""
     metadata: dict[str, Any] = field(default_factory=dict)
+    robot_distance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
@@ -370,6 +374,8 @@ class FlowClip:
             check_array("visibility", self.visibility, (H, N), kind="b")
         elif self.visibility is not None:
             raise ValueError("visibility: given without future_positions")
+        if self.robot_distance is not None:
+            check_array("robot_distance", self.robot_distance, (H + 1, N))
         self.views = tuple(self.views)
 
     @property
@@ -402,7 +408,8 @@ class PackedBatch:
     robot_positions / robot_normals: (T, sum R, 3); robot_openness: (T, sum R) openness of each
     point's gripper; robot_offsets: (B + 1,); gripper_openness: (B, T) mean openness over grippers;
     future_positions: optional (H, sum N, 3); visibility: optional (H, sum N) bool;
-    is_sim: (B,) bool; clip_ids: B strings.
+    is_sim: (B,) bool; clip_ids: B strings; robot_distance: optional (T, sum N) precomputed Table-2 distances
+    (every clip's FlowClip.robot_distance), which scene_features then reads instead of computing them.
     """
 
     scene_points: torch.Tensor
@@ -420,6 +427,7 @@ class PackedBatch:
     future_positions: torch.Tensor | None = None
     visibility: torch.Tensor | None = None
     clip_ids: tuple[str, ...] = ()
+    robot_distance: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:

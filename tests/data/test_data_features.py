@@ -15,6 +15,7 @@ from pointworld.data.features import (
     robot_features,
     scene_feature_layout,
     scene_features,
+    with_robot_distance,
 )
 from pointworld.types import RobotFlows
 
@@ -48,6 +49,41 @@ def test_scene_feature_layout(rng):
         )  # (N, T)
         np.testing.assert_allclose(rows[:, lay["robot_distance"]], brute, rtol=1e-5, atol=1e-6)
         start += n
+
+
+def test_distances_precomputed_per_clip_give_the_same_features(rng):
+    """A data worker's with_robot_distance: the packed batch carries the distances and scene_features reads them,
+    bit for bit what it computes itself; a batch where one clip lacks them computes them all."""
+    clips, batch = _batch(rng)
+    prepared = [with_robot_distance(c) for c in clips]
+    assert prepared[0].robot_distance.shape == (batch.num_frames, 60)
+    packed = collate_clips(prepared)
+    assert packed.robot_distance.shape == (batch.num_frames, 95)
+    assert torch.equal(scene_features(packed), scene_features(batch))
+    assert collate_clips([prepared[0], clips[1]]).robot_distance is None
+    packed.robot_distance = packed.robot_distance + 1.0  # it is what the features read
+    lay = scene_feature_layout(batch.num_frames)
+    torch.testing.assert_close(scene_features(packed)[:, lay["robot_distance"]],
+                               scene_features(batch)[:, lay["robot_distance"]] + 1.0)
+
+
+def test_a_window_of_a_clip_drops_its_precomputed_distances(rng):
+    from pointworld.train.rollout import window_batch
+
+    clips, _ = _batch(rng)
+    packed = collate_clips([with_robot_distance(c) for c in clips])
+    window = window_batch(packed, 2, packed.scene_points + 0.01, 3)  # other points, other frames
+    assert window.robot_distance is None
+
+
+def test_a_clip_refuses_distances_of_the_wrong_shape(rng):
+    import dataclasses
+
+    import pytest
+
+    clip = random_flow_clip(rng, num_points=10, num_robot=4, horizon=3)
+    with pytest.raises(ValueError, match="robot_distance"):
+        dataclasses.replace(clip, robot_distance=np.zeros((3, 10), np.float32))  # T is 4
 
 
 def test_robot_feature_layout(rng):

@@ -52,4 +52,6 @@ def collate_clips(clips: Sequence[FlowClip]) -> PackedBatch:
     if all(with_gt):
         batch.future_positions = _cat([c.future_positions for c in clips], 1, torch.float32)
         batch.visibility = _cat([c.visibility for c in clips], 1, torch.bool)
+    if all(c.robot_distance is not None for c in clips):  # else the model computes them all
+        batch.robot_distance = _cat([c.robot_distance for c in clips], 1, torch.float32)
     return batch

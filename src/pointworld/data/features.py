@@ -18,11 +18,13 @@ Optional (ModelConfig.robot_follow_features): 3H more scene channels, robot_foll
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
 from pointworld.geometry.differences import DEFAULT_DT, finite_differences
-from pointworld.geometry.neighbors import nearest_robot_distance_torch
-from pointworld.types import PackedBatch
+from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch
+from pointworld.types import FlowClip, PackedBatch
 
 DT = DEFAULT_DT
 """Seconds between frames (10 steps of 0.1 s)."""
@@ -64,15 +66,26 @@ def scene_features(batch: PackedBatch) -> torch.Tensor:
     T = batch.num_frames
     clip = batch.scene_batch_index()  # (sum N,)
     openness = batch.gripper_openness.to(batch.scene_points.dtype)[clip]  # (sum N, T)
-    distance = nearest_robot_distance_torch(
-        batch.scene_points, batch.scene_offsets, batch.robot_positions, batch.robot_offsets
-    )  # (T, sum N)
+    if batch.robot_distance is not None:  # computed by a data worker (with_robot_distance)
+        distance = batch.robot_distance.to(batch.scene_points.dtype)
+    else:
+        distance = nearest_robot_distance_torch(
+            batch.scene_points, batch.scene_offsets, batch.robot_positions, batch.robot_offsets
+        )  # (T, sum N)
     features = torch.cat(
         [batch.scene_points, batch.scene_colors, batch.scene_normals, openness, distance.transpose(0, 1)],
         dim=1,
     )
     assert features.shape[1] == SCENE_FEATURE_DIM(T)
     return features
+
+
+def with_robot_distance(clip: FlowClip) -> FlowClip:
+    """The clip with its Table-2 distances d_t precomputed (FlowClip.robot_distance), the same values
+    scene_features would compute. A training DataLoader worker runs it (pointworld.train.data.ClipStream), so
+    the kd-tree queries, ~10 % of a training step, overlap the model's forward and backward."""
+    distance = nearest_robot_distance(clip.scene.points, clip.robot.positions)  # (T, N) float32
+    return dataclasses.replace(clip, robot_distance=distance)
 
 
 def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:

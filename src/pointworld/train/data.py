@@ -8,7 +8,7 @@ which reproduces the exact sequence for any such source, whatever its internals 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -71,11 +71,17 @@ class ClipListDataset(IterableDataset):
 
 
 class ClipStream:
-    """An endless stream over one source: epochs follow each other; position = (epoch, consumed)."""
+    """An endless stream over one source: epochs follow each other; position = (epoch, consumed).
 
-    def __init__(self, source: Iterable[FlowClip], num_workers: int = 0) -> None:
+    prepare: an optional picklable FlowClip -> FlowClip that DataLoader workers apply to every clip (work moved
+    off the training process, e.g. pointworld.data.features.with_robot_distance); unused without workers.
+    """
+
+    def __init__(self, source: Iterable[FlowClip], num_workers: int = 0,
+                 prepare: Callable[[FlowClip], FlowClip] | None = None) -> None:
         self.source = source
         self.num_workers = num_workers
+        self.prepare = prepare
         self.epoch, self.consumed = 0, 0
         self._iter: Iterator[FlowClip] | None = None
 
@@ -90,7 +96,8 @@ class ClipStream:
             # shuffling, DropPath), so the draw would shift the model's random numbers on every step that opens
             # an epoch: step 1 trained differently with --workers 1 than with 0. The clips themselves are
             # seeded by index (ShardDataset.sample_rng), so the workers' torch seed does not matter to them.
-            loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers, collate_fn=_identity,
+            loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers,
+                                collate_fn=self.prepare or _identity,  # applied in the worker, clip by clip
                                 generator=torch.Generator().manual_seed(self.epoch))
             return iter(loader)
         return iter(self.source)

@@ -41,6 +41,7 @@ def window_batch(batch: PackedBatch, start: int, scene_points: torch.Tensor, fra
         gripper_openness=batch.gripper_openness[:, idx],
         future_positions=None,
         visibility=None,
+        robot_distance=None,  # precomputed for the clip's own scene points and frames, not this window's
     )
     if batch.future_positions is not None and start + frames <= T:
         sub.future_positions = batch.future_positions[start : start + frames - 1]

@@ -39,6 +39,7 @@ from tqdm import tqdm
 from pointworld.atomic import atomic_write_text
 from pointworld.config import EvalConfig, TrainConfig, config_from_dict
 from pointworld.data.collate import collate_clips
+from pointworld.data.features import with_robot_distance
 from pointworld.errors import CorruptFileError
 from pointworld.model.allocator import keep_freed_memory
 from pointworld.model.registry import build_model, default_model_config, model_config_class, model_spec
@@ -172,8 +173,11 @@ class Trainer:
         if self.info.distributed:
             ids = [self.info.device.index] if self.info.device.type == "cuda" else None
             self.ddp = DistributedDataParallel(self.model, device_ids=ids)
+        # PointWorld's scene features need each clip's robot distances (kd-tree queries, ~10 % of a step):
+        # data workers compute them beside the training process
+        prepare = with_robot_distance if cfg.model == "pointworld" else None
         self.data = MixedClipSource(
-            [ClipStream(s, cfg.num_workers) for s in sources], cfg.domain_weights, seed=cfg.seed
+            [ClipStream(s, cfg.num_workers, prepare) for s in sources], cfg.domain_weights, seed=cfg.seed
         )
         self.step = 0
         self.elapsed = 0.0
