@@ -19,8 +19,9 @@ import signal
 import sys
 
 
-def run_killed(moment: str, argv: list[str], *options: str) -> None:
-    """Run `pointworld argv` in a fresh process that SIGKILLs itself at `moment`; assert it died there."""
+def run_killed(moment: str, argv: list[str], *options: str, timeout: float = 300) -> None:
+    """Run `pointworld argv` in a fresh process that SIGKILLs itself at `moment`; assert it died there. The call
+    returns once every process holding the run's stdout and stderr has ended (its children too)."""
     import subprocess
 
     import torch
@@ -28,7 +29,7 @@ def run_killed(moment: str, argv: list[str], *options: str) -> None:
     # The thread count of the calling process: bit-exact comparisons need the same float reduction order.
     env = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()), OMP_WAIT_POLICY="PASSIVE")
     proc = subprocess.run([sys.executable, __file__, moment, *options, "--", *argv], env=env,
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == -signal.SIGKILL, (moment, proc.returncode, proc.stderr[-2000:])
 
 

@@ -62,6 +62,24 @@ def _log_rows(run: Path) -> list[tuple[str, str]]:
         return [(r["step"], r["loss"]) for r in csv.DictReader(f)]
 
 
+def test_a_killed_training_takes_its_data_worker_with_it(shard_dir, tmp_path):
+    """kill -9 of `train --workers 1`: its DataLoader worker dies with it. It used to live on, holding the run's
+    stdout and stderr open, so this call waited for ever. The rerun resumes to the uninterrupted weights."""
+    def argv(out):
+        return ["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1", "--data", str(shard_dir),
+                "--out", str(out), "--steps", "3", "--batch-size", "1", "--checkpoint-every", "1", "--workers", "1",
+                "--log-every", "1", "--no-progress", "--json"]
+
+    assert main(argv(tmp_path / "ref")) == 0
+    run = tmp_path / "run"
+    run_killed("after-checkpoint:1", argv(run), timeout=60)
+    assert [s for s, _ in list_checkpoints(run / "checkpoints")] == [1]
+    assert main(argv(run)) == 0
+    a, _, _ = load_checkpoint(tmp_path / "ref" / "model.safetensors")
+    b, _, _ = load_checkpoint(run / "model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_train_killed_at_three_moments_resumes_to_the_uninterrupted_state(shard_dir, tmp_path, capsys):
     def argv(out):
         return ["train", "--model", "gbnd", "--gbnd-hidden", "16", "--gbnd-rounds", "1", "--data", str(shard_dir),

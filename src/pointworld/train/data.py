@@ -8,6 +8,10 @@ which reproduces the exact sequence for any such source, whatever its internals 
 
 from __future__ import annotations
 
+import functools
+import os
+import signal
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
@@ -21,6 +25,21 @@ from pointworld.types import FlowClip
 
 def _identity(item: Any) -> Any:
     return item
+
+
+def _die_with_parent(parent: int, worker_id: int) -> None:
+    """DataLoader worker_init_fn: on Linux, have the kernel kill this worker when its training process dies.
+
+    A training process killed with SIGKILL runs no cleanup, and its DataLoader worker was found still alive
+    a minute later, holding the run's stdout and stderr open (a caller waiting for them waits forever).
+    The kernel watches the thread that started the worker: ClipStream opens its loader in the training thread."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() != parent:  # the parent died before the request above took effect
+        os._exit(1)
 
 
 class ClipListDataset(IterableDataset):
@@ -98,7 +117,8 @@ class ClipStream:
             # seeded by index (ShardDataset.sample_rng), so the workers' torch seed does not matter to them.
             loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers,
                                 collate_fn=self.prepare or _identity,  # applied in the worker, clip by clip
-                                generator=torch.Generator().manual_seed(self.epoch))
+                                generator=torch.Generator().manual_seed(self.epoch),
+                                worker_init_fn=functools.partial(_die_with_parent, os.getpid()))
             return iter(loader)
         return iter(self.source)
 
