@@ -21,8 +21,8 @@ from pointworld.annotate.pipeline import (
     config_json,
     merge_shards,
     prepare_episode,
+    resumes,
     select_windows,
-    with_new_defaults,
 )
 from pointworld.annotate.tracking import TrackConfig
 from pointworld.data.shards import load_manifest, read_shards
@@ -166,8 +166,9 @@ def test_a_run_recorded_before_new_settings_resumes_unless_they_change():
     older = json.loads(json.dumps(current))  # as written by a version without two of today's settings
     del older["refinement"]["both_views"]
     del older["stereo"]["mode"]
-    assert with_new_defaults(older, current) == current  # the same run: it resumes
-    changed = config_json(AnnotateConfig(refinement=RefineConfig(min_pixels=1000, both_views=True)))
-    assert with_new_defaults(older, current) != changed  # a new setting away from its default: a new --out
+    assert resumes(older, AnnotateConfig())  # the same run: it resumes
+    changed = AnnotateConfig(refinement=RefineConfig(min_pixels=1000, both_views=True))
+    assert not resumes(older, changed)  # a new setting away from its default: a new --out
+    assert not resumes(dict(older, unknown_setting=1), AnnotateConfig())  # from a newer version
     older["stereo"]["block_size"] += 2  # and a recorded setting that differs is never overwritten
-    assert with_new_defaults(older, current)["stereo"]["block_size"] == current["stereo"]["block_size"] + 2
+    assert not resumes(older, AnnotateConfig())

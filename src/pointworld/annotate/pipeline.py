@@ -39,6 +39,7 @@ from pointworld.annotate.extrinsics import RefineConfig, refine_extrinsics, robo
 from pointworld.annotate.postprocess import PostConfig, dbscan_outliers, lift_tracks, normals_over_time
 from pointworld.annotate.tracking import TrackConfig, Tracks, track_lk
 from pointworld.atomic import atomic_open, atomic_write_text
+from pointworld.config import config_from_dict
 from pointworld.data.shards import MANIFEST_NAME, ShardWriter, _build_manifest, load_manifest
 from pointworld.errors import reading
 from pointworld.robots.assets import GRIPPER_ROOT_BODY
@@ -82,16 +83,14 @@ def config_json(cfg: AnnotateConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
-def with_new_defaults(started: dict, defaults: dict) -> dict:
-    """A run's recorded config with the settings added to AnnotateConfig since it started filled in at their
-    defaults (nested), so a newer version resumes it unless the new settings are changed from their defaults."""
-    out = dict(started)
-    for key, value in defaults.items():
-        if key not in out:
-            out[key] = value
-        elif isinstance(value, dict) and isinstance(out[key], dict):
-            out[key] = with_new_defaults(out[key], value)
-    return out
+def resumes(started: dict, cfg: AnnotateConfig) -> bool:
+    """Whether a run recorded with config `started` (its config_json) is a run of `cfg`. Settings added since it
+    started count at their defaults (config_from_dict), so a newer version resumes it unless they are changed;
+    a setting this version does not know makes it another run."""
+    try:
+        return config_json(config_from_dict(AnnotateConfig, started)) == config_json(cfg)
+    except (TypeError, ValueError):
+        return False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -345,7 +344,7 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
     if cfg_path.is_file():
         with reading(cfg_path, "annotation config", hint="delete it to annotate the episode again"):
             started = json.loads(cfg_path.read_text(encoding="utf-8"))
-    if cfg_path.is_file() and with_new_defaults(started, config_json(AnnotateConfig())) != config_json(cfg):
+    if cfg_path.is_file() and not resumes(started, cfg):
         raise ValueError(f"{out}: was started with another configuration ({cfg_path}); use a new --out")
     atomic_write_text(cfg_path, json.dumps(config_json(cfg), indent=1, sort_keys=True) + "\n")
     prep = prepare_episode(ep, cfg, work, progress)
