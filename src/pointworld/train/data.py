@@ -31,7 +31,8 @@ def _die_with_parent(parent: int, worker_id: int) -> None:
     """DataLoader worker_init_fn: on Linux, have the kernel kill this worker when its training process dies.
 
     A training process killed with SIGKILL runs no cleanup, and its DataLoader worker was found still alive
-    a minute later, holding the run's stdout and stderr open (a caller waiting for them waits forever).
+    35 s later (for minutes in a test), holding the run's stdout and stderr open: a caller waiting for them
+    waited for ever.
     The kernel watches the thread that started the worker: ClipStream opens its loader in the training thread."""
     if sys.platform.startswith("linux"):
         import ctypes
