@@ -40,3 +40,21 @@ def test_annotate_refinement_flags_reach_the_config():
     assert cfg("--stereo-mode", "hh").stereo.mode == "hh"
     assert cfg().stereo.edge_fix is False
     assert cfg("--edge-fix").stereo.edge_fix is True and cfg("--no-edge-fix").stereo.edge_fix is False
+    assert cfg().droid_width == 640 and cfg().stereo.num_disparities is None
+    assert cfg("--droid-width", "320").droid_width == 320 and cfg("--droid-width", "0").droid_width is None
+    assert cfg("--num-disparities", "192").stereo.num_disparities == 192
+
+
+def test_annotate_resolution_flags_are_checked():
+    import argparse
+
+    import pytest
+
+    from pointworld.annotate.commands import _config, register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    for flags, message in ((["--droid-width", "-1"], "--droid-width: must be >= 0"),
+                           (["--num-disparities", "100"], "--num-disparities: must be a positive multiple of 16")):
+        with pytest.raises(ValueError, match=message):
+            _config(parser.parse_args(["annotate", "--episode", "e", *flags]))

@@ -11,6 +11,7 @@ from pointworld.annotate.depth import (
     edge_fix_disparity,
     sanitize_depth,
     sgbm_disparity,
+    sized_for,
     stereo_depth,
     stereo_depth_right,
 )
@@ -128,6 +129,27 @@ def test_stereo_modes():
         assert np.median(np.abs(depth[10:-10, 40:-10][core] - 1.2)) < 0.03, mode
     with pytest.raises(ValueError, match="mode: expected one of"):
         stereo_depth(left, right, intr, b, StereoConfig(num_disparities=32, mode="census"))
+
+
+def test_disparity_range_is_sized_from_the_camera():
+    """The default range reaches min_depth (0.25 m) whatever the resolution: a strip at 0.3 m (48 px of
+    disparity at fx 120) is found with the default config (64 disparities), and missed by a fixed range that
+    stops at 0.45 m."""
+    assert sized_for(StereoConfig(), CameraIntrinsics(175.0, 175.0, 159.5, 89.5, 320, 180), 0.12).num_disparities == 96
+    assert sized_for(StereoConfig(), CameraIntrinsics(350.0, 350.0, 319.5, 179.5, 640, 360), 0.12).num_disparities == 176
+    assert sized_for(StereoConfig(num_disparities=48), CameraIntrinsics(350.0, 350.0, 319.5, 179.5, 640, 360),
+                     0.12).num_disparities == 48
+    h, w, f, b = 60, 200, 120.0, 0.12
+    left, right, d_left, _, intr = _strip_scene(h, w, f, b, 0.3, 1.2, (-0.06, 0.06))
+    strip = (d_left < 1.0)[10:-10]
+    for cfg, found in ((StereoConfig(), True), (StereoConfig(num_disparities=32), False)):
+        depth, valid = stereo_depth(left, right, intr, b, cfg)
+        near = valid[10:-10] & (np.abs(depth[10:-10] - 0.3) < 0.01)
+        assert (near[strip].mean() > 0.9) == found, cfg.num_disparities
+    with pytest.raises(ValueError, match="num_disparities: None"):
+        sgbm_disparity(left, right)
+    with pytest.raises(ValueError, match="min_depth"):
+        stereo_depth(left, right, intr, b, StereoConfig(min_depth=0.0))
 
 
 def _square_scene(h: int, w: int, d_fg: float, d_bg: float, box: tuple[int, int, int, int], seed: int):

@@ -61,6 +61,17 @@ def test_reads_droid_layout(tmp_path):
     assert ep.metadata["building"] == "b1"
 
 
+def test_pipeline_reads_droid_at_the_configured_width(tmp_path):
+    """AnnotateConfig.droid_width reaches the reader: resized with scaled intrinsics, or (None) as recorded."""
+    from pointworld.annotate.pipeline import load_episode
+
+    _fake_droid(tmp_path / "ep")
+    for width, shape in ((64, (36, 64)), (None, (72, 128))):
+        c = load_episode(tmp_path / "ep", width).cameras["ext1"]
+        assert c.left.shape[1:3] == shape and (c.intrinsics.width, c.intrinsics.height) == shape[::-1]
+        np.testing.assert_allclose(c.intrinsics.fx, 520.0 * shape[1] / 1280)
+
+
 def test_missing_stereo_stream(tmp_path):
     _fake_droid(tmp_path / "ep", missing_stereo=True)
     with pytest.raises(ValueError, match="stereo stream missing for camera 222"):

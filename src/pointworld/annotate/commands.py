@@ -2,7 +2,7 @@
 see pointworld.sim.episode_commands for `pointworld sim episode`.
 
     pointworld annotate --episode EP [EP ...] --out SHARDS [--rank R --world-size W] [--max-clips N]
-        [--(no-)both-views] [--stereo-mode M] [--(no-)edge-fix]
+        [--(no-)both-views] [--stereo-mode M] [--(no-)edge-fix] [--droid-width W] [--num-disparities N]
     pointworld annotate merge --out SHARDS
     pointworld annotate metrics --episode EP [--clips N] [--json]
 """
@@ -43,6 +43,12 @@ def register(sub) -> None:
     p.add_argument("--edge-fix", action=argparse.BooleanOptionalAction, default=None,
                    help="re-decide SGBM's disparity near depth edges with one-sided 3x3 windows "
                         "(StereoConfig.edge_fix; default: off)")
+    p.add_argument("--droid-width", type=int, default=None,
+                   help="width DROID raw videos are resized to (default 640; 320 takes about a quarter of the time and "
+                        "refines the extrinsics less well; 0 = as recorded, 1280); pointworld-layout episodes keep "
+                        "their size")
+    p.add_argument("--num-disparities", type=int, default=None,
+                   help="SGBM disparity range, a multiple of 16 (default: sized per camera to reach 0.25 m)")
     p.add_argument("--clips", type=int, default=4, help="metrics: kept windows to score track errors on")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -69,6 +75,14 @@ def _config(args: argparse.Namespace):
         cfg = dataclasses.replace(cfg, stereo=dataclasses.replace(cfg.stereo, edge_fix=args.edge_fix))
     if args.both_views is not None:
         cfg = dataclasses.replace(cfg, refinement=dataclasses.replace(cfg.refinement, both_views=args.both_views))
+    if args.droid_width is not None:
+        if args.droid_width < 0:
+            raise ValueError(f"--droid-width: must be >= 0 (0 = as recorded), got {args.droid_width}")
+        cfg = dataclasses.replace(cfg, droid_width=args.droid_width or None)
+    if args.num_disparities is not None:
+        if args.num_disparities <= 0 or args.num_disparities % 16:
+            raise ValueError(f"--num-disparities: must be a positive multiple of 16, got {args.num_disparities}")
+        cfg = dataclasses.replace(cfg, stereo=dataclasses.replace(cfg.stereo, num_disparities=args.num_disparities))
     return cfg
 
 
@@ -93,7 +107,8 @@ def _annotate(args: argparse.Namespace) -> int:
             if (ep / "truth" / "truth.json").is_file():
                 results.append(evaluate_episode(ep, _config(args), num_clips=args.clips))
             else:
-                prep = pipeline.prepare_episode(pipeline.load_episode(ep), _config(args))
+                cfg = _config(args)
+                prep = pipeline.prepare_episode(pipeline.load_episode(ep, cfg.droid_width), cfg)
                 results.append(dict(episode=str(ep), **annotation_quality(prep)))
         emit(results[0] if len(results) == 1 else dict(episodes=results), args.json)
         return 0

@@ -10,6 +10,8 @@ with one-sided matching windows (`edge_fix_disparity`).
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -25,8 +27,14 @@ TRUSTED_RANGE = (0.0, 4.0)
 class StereoConfig:
     """Semi-global matching settings (OpenCV StereoSGBM)."""
 
-    num_disparities: int = 96
-    """Disparity search range in pixels (multiple of 16): the nearest depth is fx * baseline / this."""
+    num_disparities: int | None = None
+    """Disparity search range in pixels (a multiple of 16): the nearest depth SGBM sees is fx * baseline / this.
+    None sizes it per camera (`sized_for`): the smallest multiple of 16 that reaches `min_depth`. A fixed range
+    is right for one resolution only: 96 covers 0.22 m on a 320-pixel-wide DROID-like camera (fx ~175, 12 cm
+    baseline) but stops at 0.44 m at 640 pixels, above the refinement's trusted 0.3 m."""
+    min_depth: float = 0.25
+    """Nearest depth (m) the per-camera disparity range reaches (num_disparities None); below the refinement's
+    trusted 0.3 m: 96 disparities on the simulated episodes' cameras at 320 x 180, 176-192 at 640 x 360."""
     block_size: int = 5
     """Matching window (odd)."""
     uniqueness: int = 10
@@ -90,9 +98,24 @@ def _matcher(cfg: StereoConfig) -> cv2.StereoSGBM:
     )
 
 
+def sized_for(cfg: StereoConfig, intrinsics: CameraIntrinsics, baseline: float) -> StereoConfig:
+    """cfg with num_disparities fixed for this camera: as given, or (None) the smallest multiple of 16 whose
+    nearest depth fx * baseline / num_disparities is at most cfg.min_depth."""
+    if cfg.num_disparities is not None:
+        return cfg
+    if not cfg.min_depth > 0:
+        raise ValueError(f"min_depth: expected a positive nearest depth in metres, got {cfg.min_depth}")
+    n = 16 * max(1, math.ceil(intrinsics.fx * baseline / cfg.min_depth / 16))
+    return dataclasses.replace(cfg, num_disparities=n)
+
+
 def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: StereoConfig | None = None) -> np.ndarray:
-    """(H, W) float32 disparity in pixels of a rectified pair (H, W, 3) uint8; <= 0 where no match."""
+    """(H, W) float32 disparity in pixels of a rectified pair (H, W, 3) uint8; <= 0 where no match.
+    cfg.num_disparities must be set (stereo_depth sizes a None one from the camera)."""
     cfg = cfg or StereoConfig()
+    if cfg.num_disparities is None:
+        raise ValueError("num_disparities: None means 'sized from the camera', which needs its intrinsics and "
+                         "baseline: call stereo_depth, or set a multiple of 16")
     if left.shape != right.shape or left.ndim != 3 or left.dtype != np.uint8:
         raise ValueError(f"left/right: expected two (H, W, 3) uint8 images of one size, got {left.shape} "
                          f"{left.dtype} and {right.shape} {right.dtype}")
@@ -287,6 +310,7 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, intrinsics: CameraIntrinsi
     cfg = cfg or StereoConfig()
     if not baseline > 0:
         raise ValueError(f"baseline: expected a positive stereo baseline in metres, got {baseline}")
+    cfg = sized_for(cfg, intrinsics, baseline)
     return disparity_to_depth(sgbm_disparity(left, right, cfg), intrinsics, baseline, cfg.max_depth)
 
 
@@ -307,5 +331,6 @@ def stereo_depth_right(left: np.ndarray, right: np.ndarray, intrinsics: CameraIn
     if left.shape != right.shape or left.ndim != 3:
         raise ValueError(f"left/right: expected two (H, W, 3) uint8 images of one size, got {left.shape} "
                          f"and {right.shape}")
+    cfg = sized_for(cfg, intrinsics, baseline)
     disp = sgbm_disparity(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]), cfg)
     return disparity_to_depth(np.ascontiguousarray(disp[:, ::-1]), intrinsics, baseline, cfg.max_depth)

@@ -89,7 +89,7 @@ def read_stereo_mp4(path: Path, width: int | None = None) -> tuple[np.ndarray, n
     return np.stack(left), np.stack(right)
 
 
-def read_droid_episode(folder: str | Path, width: int | None = 320,
+def read_droid_episode(folder: str | Path, width: int | None = 640,
                        intrinsics: dict[str, np.ndarray] | None = None,
                        baselines: dict[str, float] | None = None) -> Episode:
     """Read a DROID raw episode folder (see the module docstring); images resized to `width` (None = as is).

@@ -206,7 +206,7 @@ def evaluate_episode(path: str | Path, cfg: AnnotateConfig | None = None, num_cl
     from pointworld.annotate.pipeline import load_episode
 
     cfg = cfg or AnnotateConfig()
-    ep = load_episode(path)
+    ep = load_episode(path, cfg.droid_width)
     truth = load_truth(path)
     if work is not None:
         Path(work).mkdir(parents=True, exist_ok=True)

@@ -58,6 +58,11 @@ class AnnotateConfig:
 
     downsample: int = 2
     """Keep every n-th aligned frame (A.5)."""
+    droid_width: int | None = 640
+    """Width (pixels) DROID raw stereo videos are resized to when read (None: DROID's 1280 x 720); the
+    intrinsics are scaled with them. On the held-out simulated episodes, 640 x 360 brought every camera's
+    refined extrinsics within 5 mm / 0.5 deg where 320 x 180 left 2 of 30 outside; 320 costs about a quarter
+    of the time. Pointworld-layout episodes are read at their recorded size."""
     clip_frames: int = 11
     """Frames stored per clip (the model's H + 1); the first frames of each kept window."""
     workspace_low: tuple[float, float, float] = (0.0, -0.8, -0.1)
@@ -132,15 +137,16 @@ class PreparedEpisode:
         return np.stack(out)
 
 
-def load_episode(path: str | Path) -> Episode:
-    """A pointworld episode folder (episode.json) or a DROID raw episode folder (trajectory.h5)."""
+def load_episode(path: str | Path, droid_width: int | None = 640) -> Episode:
+    """A pointworld episode folder (episode.json) or a DROID raw episode folder (trajectory.h5, its videos
+    resized to `droid_width`; None = as recorded)."""
     path = Path(path)
     if (path / "episode.json").is_file():
         return read_episode(path)
     if (path / "trajectory.h5").is_file():
         from pointworld.annotate.droid import read_droid_episode
 
-        return read_droid_episode(path)
+        return read_droid_episode(path, width=droid_width)
     raise ValueError(f"--episode: {path} holds neither episode.json (pointworld layout) nor trajectory.h5 (DROID raw)")
 
 
@@ -333,7 +339,7 @@ def annotate_episode(path: str | Path, out: str | Path, cfg: AnnotateConfig | No
         with reading(done, "episode summary", hint="delete it to annotate the episode again"):
             return json.loads(done.read_text(encoding="utf-8"))
     tic = time.perf_counter()
-    ep = load_episode(path)
+    ep = load_episode(path, cfg.droid_width)
     # clip ids come from the (unique) folder name, not the name inside: two copies must not collide
     ep.metadata = dict(ep.metadata, episode_name=ep.name)
     ep.name = episode_folder_name(path)
