@@ -172,3 +172,10 @@ def test_a_run_recorded_before_new_settings_resumes_unless_they_change():
     assert not resumes(dict(older, unknown_setting=1), AnnotateConfig())  # from a newer version
     older["stereo"]["block_size"] += 2  # and a recorded setting that differs is never overwritten
     assert not resumes(older, AnnotateConfig())
+
+
+def test_a_run_from_before_droid_width_was_read_at_320_pixels():
+    older = config_json(AnnotateConfig())
+    del older["droid_width"]
+    assert not resumes(older, AnnotateConfig())  # today's default reads DROID at 640
+    assert resumes(older, AnnotateConfig(droid_width=320))

@@ -91,7 +91,10 @@ def config_json(cfg: AnnotateConfig) -> dict:
 def resumes(started: dict, cfg: AnnotateConfig) -> bool:
     """Whether a run recorded with config `started` (its config_json) is a run of `cfg`. Settings added since it
     started count at their defaults (config_from_dict), so a newer version resumes it unless they are changed;
-    a setting this version does not know makes it another run."""
+    a setting this version does not know makes it another run. The one exception is droid_width: versions
+    before it read DROID videos at 320 pixels, not at today's default."""
+    if "droid_width" not in started:
+        started = dict(started, droid_width=320)
     try:
         return config_json(config_from_dict(AnnotateConfig, started)) == config_json(cfg)
     except (TypeError, ValueError):
