@@ -78,7 +78,7 @@ class RefineConfig:
     (iterations, lr, cosine decay)."""
     gn_iterations: int = 100
     """Gauss-Newton steps at most (stops earlier once no camera moves more than 10 um / 0.001 deg). Most
-    held-out episodes converge in 14-30 steps; at 30, one 640 x 360 camera had stopped at 7.3 mm / 1.1 deg
+    held-out episodes converge in 14-41 steps; at 30, one 640 x 360 camera had stopped at 7.3 mm / 1.1 deg
     that converged to 0.9 mm / 0.21 deg in 41."""
     gn_tap_jump: float = 0.02
     """Gauss-Newton: points whose four bilinear depth taps span more than this (m) are left out of the step
