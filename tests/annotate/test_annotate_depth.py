@@ -135,10 +135,11 @@ def test_disparity_range_is_sized_from_the_camera():
     """The default range reaches min_depth (0.25 m) whatever the resolution: a strip at 0.3 m (48 px of
     disparity at fx 120) is found with the default config (64 disparities), and missed by a fixed range that
     stops at 0.45 m."""
-    assert sized_for(StereoConfig(), CameraIntrinsics(175.0, 175.0, 159.5, 89.5, 320, 180), 0.12).num_disparities == 96
-    assert sized_for(StereoConfig(), CameraIntrinsics(350.0, 350.0, 319.5, 179.5, 640, 360), 0.12).num_disparities == 176
-    assert sized_for(StereoConfig(num_disparities=48), CameraIntrinsics(350.0, 350.0, 319.5, 179.5, 640, 360),
-                     0.12).num_disparities == 48
+    cam320 = CameraIntrinsics(175.0, 175.0, 159.5, 89.5, 320, 180)
+    cam640 = CameraIntrinsics(350.0, 350.0, 319.5, 179.5, 640, 360)
+    assert sized_for(StereoConfig(), cam320, 0.12).num_disparities == 96
+    assert sized_for(StereoConfig(), cam640, 0.12).num_disparities == 176
+    assert sized_for(StereoConfig(num_disparities=48), cam640, 0.12).num_disparities == 48
     h, w, f, b = 60, 200, 120.0, 0.12
     left, right, d_left, _, intr = _strip_scene(h, w, f, b, 0.3, 1.2, (-0.06, 0.06))
     strip = (d_left < 1.0)[10:-10]
