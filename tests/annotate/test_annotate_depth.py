@@ -148,7 +148,7 @@ def test_disparity_range_is_sized_from_the_camera():
         near = valid[10:-10] & (np.abs(depth[10:-10] - 0.3) < 0.01)
         assert (near[strip].mean() > 0.9) == found, cfg.num_disparities
     with pytest.raises(ValueError, match="num_disparities: None"):
-        sgbm_disparity(left, right)
+        sgbm_disparity(left, right, StereoConfig())
     with pytest.raises(ValueError, match="min_depth"):
         stereo_depth(left, right, intr, b, StereoConfig(min_depth=0.0))
 

@@ -102,12 +102,12 @@ def _annotate(args: argparse.Namespace) -> int:
     if args.action == "metrics":
         from pointworld.annotate.metrics import annotation_quality, evaluate_episode
 
+        cfg = _config(args)
         results = []
         for ep in args.episode:
             if (ep / "truth" / "truth.json").is_file():
-                results.append(evaluate_episode(ep, _config(args), num_clips=args.clips))
+                results.append(evaluate_episode(ep, cfg, num_clips=args.clips))
             else:
-                cfg = _config(args)
                 prep = pipeline.prepare_episode(pipeline.load_episode(ep, cfg.droid_width), cfg)
                 results.append(dict(episode=str(ep), **annotation_quality(prep)))
         emit(results[0] if len(results) == 1 else dict(episodes=results), args.json)

@@ -34,7 +34,7 @@ class StereoConfig:
     baseline) but stops at 0.44 m at 640 pixels, above the refinement's trusted 0.3 m."""
     min_depth: float = 0.25
     """Nearest depth (m) the per-camera disparity range reaches (num_disparities None); below the refinement's
-    trusted 0.3 m: 96 disparities on the simulated episodes' cameras at 320 x 180, 176-192 at 640 x 360."""
+    trusted 0.3 m: 96 disparities on the simulated episodes' cameras at 320 x 180, 160-192 at 640 x 360."""
     block_size: int = 5
     """Matching window (odd)."""
     uniqueness: int = 10
@@ -109,10 +109,9 @@ def sized_for(cfg: StereoConfig, intrinsics: CameraIntrinsics, baseline: float) 
     return dataclasses.replace(cfg, num_disparities=n)
 
 
-def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: StereoConfig | None = None) -> np.ndarray:
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, cfg: StereoConfig) -> np.ndarray:
     """(H, W) float32 disparity in pixels of a rectified pair (H, W, 3) uint8; <= 0 where no match.
     cfg.num_disparities must be set (stereo_depth sizes a None one from the camera)."""
-    cfg = cfg or StereoConfig()
     if cfg.num_disparities is None:
         raise ValueError("num_disparities: None means 'sized from the camera', which needs its intrinsics and "
                          "baseline: call stereo_depth, or set a multiple of 16")

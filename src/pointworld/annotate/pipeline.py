@@ -88,13 +88,16 @@ def config_json(cfg: AnnotateConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+BEFORE_ADDED = {"droid_width": 320}
+"""Top-level settings whose default is not what versions without them did: the value a run recorded before
+the setting existed ran with (DROID videos were read at 320 pixels)."""
+
+
 def resumes(started: dict, cfg: AnnotateConfig) -> bool:
     """Whether a run recorded with config `started` (its config_json) is a run of `cfg`. Settings added since it
-    started count at their defaults (config_from_dict), so a newer version resumes it unless they are changed;
-    a setting this version does not know makes it another run. The one exception is droid_width: versions
-    before it read DROID videos at 320 pixels, not at today's default."""
-    if "droid_width" not in started:
-        started = dict(started, droid_width=320)
+    started count at their defaults (config_from_dict), or at their BEFORE_ADDED value, so a newer version
+    resumes it unless they are changed; a setting this version does not know makes it another run."""
+    started = {**BEFORE_ADDED, **started}
     try:
         return config_json(config_from_dict(AnnotateConfig, started)) == config_json(cfg)
     except (TypeError, ValueError):
