@@ -2,6 +2,12 @@
 
     .venv/bin/python benchmarks/ptv3.py > ptv3_bench.json                 # 1k/3k/12k/50k, fp32+bf16, 1+2 threads
     .venv/bin/python benchmarks/ptv3.py --points 1000,3000,12000 --threads 1 --repeats 5
+    .venv/bin/python benchmarks/ptv3.py --precisions fp32 --threads 1 --reference CHECKOUT   # + Pointcept's PTv3
+
+With --reference, a checkout of Pointcept/PointTransformerV3 (and spconv, torch_scatter, addict importable: see
+benchmarks/ptv3_reference.py) is timed on the same clouds right after each pointworld case, and every case gets its
+ratio to it (`ratio_to_measured_reference_cpu`): the issue's targets are such ratios, and only ratios measured on
+one machine compare.
 
 The configuration is Pointcept's PTv3 default (46.1M parameters here: encoder depths 2/2/2/6/2, channels
 32/64/128/256/512, heads 2/4/8/16/32, decoder depths 2/2/2/2 at 64/64/128/256, patch 256, drop path 0.3),
@@ -22,6 +28,7 @@ matmul's efficiency, a floor for any implementation that does them. bf16 is CPU 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import subprocess
@@ -88,8 +95,8 @@ def _autocast():
     return autocast
 
 
-def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
-    """One (points, mode, precision) case in this process."""
+def pointworld_step(num_points: int, mode: str, precision: str):
+    """(step function, parameter count) of pointworld's backbone on the benchmark cloud."""
     from pointworld.model.ptv3 import PointTransformerV3, full_resolution_level
 
     autocast = _autocast()
@@ -111,11 +118,25 @@ def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
             else:
                 model(feat, level).float().square().mean().backward()
 
-    from torch.utils.flop_counter import FlopCounterMode
+    return step, sum(p.numel() for p in model.parameters())
 
-    with FlopCounterMode(display=False) as counter:
-        step()  # warm-up, counting the GEMM flops (mm / addmm / bmm; CPU flash attention is not counted)
-    gemm_flop = counter.get_total_flops()
+
+def run_case(num_points: int, mode: str, precision: str, repeats: int, reference: str | None = None) -> dict:
+    """One (points, mode, precision) case in this process; precision "reference" times Pointcept's PTv3 (fp32)
+    from the checkout `reference` (benchmarks/ptv3_reference.py) on the same cloud."""
+    if precision == "reference":
+        from ptv3_reference import reference_step
+
+        step, params = reference_step(reference, tabletop_grid(num_points), mode)
+        step()  # warm-up (spconv's GEMMs are not torch ops: no flop count)
+        gemm_flop = None
+    else:
+        step, params = pointworld_step(num_points, mode, precision)
+        from torch.utils.flop_counter import FlopCounterMode
+
+        with FlopCounterMode(display=False) as counter:
+            step()  # warm-up, counting the GEMM flops (mm / addmm / bmm; CPU flash attention is not counted)
+        gemm_flop = counter.get_total_flops()
     mm_before = matmul_seconds()
     wall, cpu = _clock(step, repeats)
     mm_after = matmul_seconds()
@@ -123,19 +144,31 @@ def run_case(num_points: int, mode: str, precision: str, repeats: int) -> dict:
     mm_cpu = statistics.median([mm_before["cpu_s"], mm_after["cpu_s"]])
     row = {
         "points": num_points, "mode": mode, "precision": precision, "threads": torch.get_num_threads(),
-        "params": sum(p.numel() for p in model.parameters()), "repeats": repeats,
+        "params": params, "repeats": repeats,
         "wall_s_median": statistics.median(wall), "wall_s_min": min(wall),
         "cpu_s_median": statistics.median(cpu), "cpu_s_min": min(cpu),
         "matmul_fp32_wall_s": mm_wall, "matmul_fp32_cpu_s": mm_cpu,
         "units_wall_median": statistics.median(wall) / mm_wall, "units_cpu_median": statistics.median(cpu) / mm_cpu,
-        # the step's GEMMs at the 2048^3 matmul's own rate: a floor no implementation of these GEMMs goes under
-        "gemm_gflop": gemm_flop / 1e9, "gemm_floor_units": gemm_flop / (2 * 2048**3),
     }  # fmt: skip
+    if gemm_flop is not None:
+        # the step's GEMMs at the 2048^3 matmul's own rate: a floor no implementation of these GEMMs goes under
+        row.update(gemm_gflop=gemm_flop / 1e9, gemm_floor_units=gemm_flop / (2 * 2048**3))
     ref = REFERENCE_UNITS.get(mode, {}).get(num_points)
-    if ref is not None:
+    if ref is not None and precision != "reference":
         row["reference_units"] = ref
         row["ratio_to_reference_wall"] = row["units_wall_median"] / ref
     return row
+
+
+def _add_measured_ratios(cases: list[dict]) -> None:
+    """Each pointworld case gets its units over the same run's reference case (same points, mode and threads):
+    `ratio_to_measured_reference_cpu` (process CPU time; the steadier on a shared machine) and `_wall`."""
+    refs = {(c["points"], c["mode"], c["threads"]): c for c in cases if c["precision"] == "reference"}
+    for c in cases:
+        ref = refs.get((c["points"], c["mode"], c["threads"]))
+        if ref is not None and c is not ref:
+            c["ratio_to_measured_reference_cpu"] = c["units_cpu_median"] / ref["units_cpu_median"]
+            c["ratio_to_measured_reference_wall"] = c["units_wall_median"] / ref["units_wall_median"]
 
 
 def main() -> None:
@@ -146,6 +179,9 @@ def main() -> None:
     ap.add_argument("--precisions", default="fp32,bf16")
     ap.add_argument("--threads", default="1,2", help="comma list of torch thread counts")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--reference", metavar="DIR",
+                    help="also time Pointcept's PTv3 (fp32) from this checkout of Pointcept/PointTransformerV3 on the "
+                         "same clouds, and report each case's ratio to it (benchmarks/ptv3_reference.py)")  # fmt: skip
     ap.add_argument("--case", help=argparse.SUPPRESS)  # internal: points:mode:precision in a subprocess
     args = ap.parse_args()
     if args.repeats < 1:
@@ -153,8 +189,12 @@ def main() -> None:
     if args.case:
         n, mode, precision = args.case.split(":")
         torch.set_num_threads(int(args.threads))
-        print(json.dumps(run_case(int(n), mode, precision, args.repeats)))
+        print(json.dumps(run_case(int(n), mode, precision, args.repeats, args.reference)))
         return
+    if args.reference:
+        from ptv3_reference import load_reference
+
+        load_reference(args.reference)  # a clear error now, not in every subprocess
 
     try:
         from pointworld.model.precision import bf16_support
@@ -171,21 +211,27 @@ def main() -> None:
             "fp32": matmul_seconds(torch.float32),
             **({"bf16": matmul_seconds(torch.bfloat16)} if bf16_ok else {}),
         }
+    precisions = []
     for precision in args.precisions.split(","):
         if precision == "bf16" and not bf16_ok:
             result["skipped"].append(f"bf16: {bf16_why}")
-            continue
-        for t in threads:
-            for mode in args.modes.split(","):
-                for n in points:
-                    cmd = [sys.executable, __file__, "--case", f"{n}:{mode}:{precision}", "--threads", str(t),
-                           "--repeats", str(args.repeats)]  # fmt: skip
-                    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-                    row = json.loads(out.strip().splitlines()[-1])
-                    result["cases"].append(row)
-                    print(f"{precision} threads={t} {mode} N={n}: {row['wall_s_median']:.3f} s "
-                          f"({row['units_wall_median']:.2f} units wall, {row['units_cpu_median']:.2f} cpu)",
-                          file=sys.stderr)  # fmt: skip
+        else:
+            precisions.append(precision)
+    if args.reference:
+        precisions.append("reference")
+    # the precisions innermost: each pointworld case runs next to its reference case (a shared machine drifts)
+    for t, mode, n, precision in itertools.product(threads, args.modes.split(","), points, precisions):
+        cmd = [sys.executable, __file__, "--case", f"{n}:{mode}:{precision}", "--threads", str(t),
+               "--repeats", str(args.repeats)]  # fmt: skip
+        if precision == "reference":
+            cmd += ["--reference", args.reference]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        row = json.loads(out.strip().splitlines()[-1])
+        result["cases"].append(row)
+        print(f"{precision} threads={t} {mode} N={n}: {row['wall_s_median']:.3f} s "
+              f"({row['units_wall_median']:.2f} units wall, {row['units_cpu_median']:.2f} cpu)",
+              file=sys.stderr)  # fmt: skip
+    _add_measured_ratios(result["cases"])
     json.dump(result, sys.stdout, indent=1)
     sys.stdout.write("\n")
 

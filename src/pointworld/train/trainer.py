@@ -168,6 +168,9 @@ class Trainer:
             lr=cfg.lr,
             betas=cfg.betas,
             weight_decay=cfg.weight_decay,
+            # one fused kernel over all parameters instead of ~10 ops per parameter: 4.5x faster on one CPU thread
+            # for tiny's 192 tensors (41 -> 9 ms a step), same update within float rounding
+            fused=self.info.device.type in ("cpu", "cuda"),
         )
         self.ddp: nn.Module = self.model
         if self.info.distributed:
