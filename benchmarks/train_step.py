@@ -6,7 +6,8 @@
 Runs `pointworld train --preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs
 --gate-loss-weight 1.0 --motion-gate --motion-loss-weight 0.2 --init-from <shipped model> --batch-size 2 --lr 3e-4
 --warmup-steps 20` (the stage-3 command, whose model the shipped checkpoint warm-starts; `--extra` appends more
-arguments: `--robot-token-cell 0.03` makes it stage 4's, `--workers 1` moves data loading out) in this process
+arguments: `--robot-token-cell 0.03` makes it stage 4's; the CLI's default `--workers` applies, one DataLoader worker
+on 2+ CPUs, and `--workers 0` keeps data loading in the training process) in this process
 and times every optimiser step, data loading and preprocessing included (Trainer._train_step: read + decode +
 build the clips, collate, forward, loss, backward, AdamW). The first `--skip` steps are left out (allocator and
 cache warm-up). Prints one JSON object: process CPU seconds and wall

@@ -26,9 +26,9 @@ PY=.venv/bin/python
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONHASHSEED=0
 # One thread per training process: the two trainings share the 2 cores (oversubscribing only slows both).
 export OMP_NUM_THREADS=1
-# With a core to spare, add `--workers 1` to a `train` command: a DataLoader worker reads and decodes the clips
-# and computes their robot distances, the model is the same step for step, and a stage-5 step took 1.2-1.3x
-# less wall time.
+# Each `train` command takes one DataLoader worker by default (on 2+ CPUs): it reads and decodes the clips and
+# computes their robot distances, and the model is the same step for step. A lone stage-5 training took 1.2-1.3x
+# less wall time per step; the two trainings side by side here lost nothing to their workers (measured).
 
 CYCLES="2400 4400 6000"  # the run is resumed to each total in turn: three warm-restarted cosine cycles
 BATCH=2           # clips per step

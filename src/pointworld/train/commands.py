@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 from pathlib import Path
 
 from pointworld.config import GBNDConfig, LossConfig, TrainConfig, run_preprocess_config
@@ -33,6 +34,19 @@ def camera_count(value: str) -> int | str:
     return count
 
 
+def default_workers() -> int:
+    """--workers default: one DataLoader worker where this process may run on 2 or more CPUs, else none.
+
+    The worker reads, decodes and prepares clips (PointWorld's robot distances) beside the training step, and the
+    model is the same step for step (train/data.py). Measured on 2 cores with the stage-5 flags: a lone training
+    took 1.17-1.27x fewer seconds per step, and two trainings side by side (the recipe's) lost nothing."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity API (not Linux)
+        cpus = os.cpu_count() or 1
+    return 1 if cpus >= 2 else 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     d = TrainConfig()
     p = sub.add_parser("train", help="train a world model on shard folders (resumes automatically)")
@@ -50,7 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--domain-weights", type=float, nargs="+", default=None,
                    help="sampling weight per --data folder (mixed-domain sampling)")
     p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--workers", type=int, default=d.num_workers, help="DataLoader workers per process")
+    p.add_argument("--workers", type=int, default=default_workers(),
+                   help="DataLoader workers per process (default: 1 where the process may use 2+ CPUs, else 0; 0 "
+                        "reads clips in the training process)")  # fmt: skip
     p.add_argument("--log-every", type=int, default=d.log_every)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--keep-checkpoints", type=int, default=d.keep_checkpoints)
