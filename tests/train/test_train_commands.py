@@ -218,7 +218,6 @@ def test_train_cli_names_the_bad_flag(shard_dir, tmp_path, capsys, argv):
     assert not (tmp_path / "r").exists()
 
 
-
 def test_train_takes_one_data_worker_by_default_where_it_may_use_two_cpus(monkeypatch):
     from pointworld.cli import build_parser
     from pointworld.train import commands
