@@ -34,6 +34,7 @@ import numpy as np
 
 from pointworld.annotate.clips import ClipFilterConfig, ClipWindow, filter_windows
 from pointworld.annotate.depth import StereoConfig, stereo_depth, stereo_depth_right
+from pointworld.annotate.droid import READ_WIDTH, read_droid_episode
 from pointworld.annotate.episode import AlignedEpisode, Episode, align_episode, read_episode
 from pointworld.annotate.extrinsics import RefineConfig, refine_extrinsics, robot_points_base, robot_surface
 from pointworld.annotate.postprocess import PostConfig, dbscan_outliers, lift_tracks, normals_over_time
@@ -58,11 +59,10 @@ class AnnotateConfig:
 
     downsample: int = 2
     """Keep every n-th aligned frame (A.5)."""
-    droid_width: int | None = 640
+    droid_width: int | None = READ_WIDTH
     """Width (pixels) DROID raw stereo videos are resized to when read (None: DROID's 1280 x 720); the
-    intrinsics are scaled with them. On the held-out simulated episodes, 640 x 360 brought every camera's
-    refined extrinsics within 5 mm / 0.5 deg where 320 x 180 left 2 of 30 outside; 320 costs about a quarter
-    of the time. Pointworld-layout episodes are read at their recorded size."""
+    intrinsics are scaled with them. 640 (droid.READ_WIDTH, why there); 320 costs about a quarter of the time.
+    Pointworld-layout episodes are read at their recorded size."""
     clip_frames: int = 11
     """Frames stored per clip (the model's H + 1); the first frames of each kept window."""
     workspace_low: tuple[float, float, float] = (0.0, -0.8, -0.1)
@@ -143,15 +143,13 @@ class PreparedEpisode:
         return np.stack(out)
 
 
-def load_episode(path: str | Path, droid_width: int | None = 640) -> Episode:
+def load_episode(path: str | Path, droid_width: int | None = READ_WIDTH) -> Episode:
     """A pointworld episode folder (episode.json) or a DROID raw episode folder (trajectory.h5, its videos
     resized to `droid_width`; None = as recorded)."""
     path = Path(path)
     if (path / "episode.json").is_file():
         return read_episode(path)
     if (path / "trajectory.h5").is_file():
-        from pointworld.annotate.droid import read_droid_episode
-
         return read_droid_episode(path, width=droid_width)
     raise ValueError(f"--episode: {path} holds neither episode.json (pointworld layout) nor trajectory.h5 (DROID raw)")
 
