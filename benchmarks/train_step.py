@@ -16,6 +16,8 @@ process (the unit that makes runs on a noisy shared machine comparable).
 
 It uses only the `pointworld train` CLI, so it also times an older checkout:
 PYTHONPATH=<old tree>/src python benchmarks/train_step.py ... (benchmarks/side_by_side.py does that in one run).
+Under `torchrun --nproc-per-node P benchmarks/train_step.py ...` it times DDP training (rank 0 prints; its CPU
+seconds are rank 0's alone, so compare wall seconds there).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import shutil
 import statistics
 import sys
@@ -41,6 +44,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=22)
     ap.add_argument("--skip", type=int, default=2, help="first steps not timed")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--command", choices=("stage3", "stage1"), default="stage3",
+                    help="stage1: the recipe's first command (`--preset tiny --lr 5e-4 --warmup-steps 50`, from "
+                    "scratch), the shipped recipe when issue 10 was filed; it runs on trees of that time too")
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more `pointworld train` arguments")
     args = ap.parse_args()
     if args.steps <= args.skip:
@@ -65,25 +71,32 @@ def main() -> None:
         return out
 
     trainer.Trainer._train_step = timed
-    argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate", "--robot-follow-gate-inputs",
-            "--gate-loss-weight", "1.0", "--motion-gate", "--motion-loss-weight", "0.2", "--init-from", init,
-            "--out", args.out, "--steps", str(args.steps), "--lr", "3e-4", "--warmup-steps", "20", "--data",
-            *args.data, "--batch-size", "2", "--checkpoint-every", "100000", "--log-every", "10", "--no-progress",
-            "--json", *args.extra]  # fmt: skip
+    if args.command == "stage1":
+        argv = ["train", "--preset", "tiny", "--lr", "5e-4", "--warmup-steps", "50"]
+    else:
+        argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate",
+                "--robot-follow-gate-inputs", "--gate-loss-weight", "1.0", "--motion-gate", "--motion-loss-weight",
+                "0.2", "--init-from", init, "--lr", "3e-4", "--warmup-steps", "20"]  # fmt: skip
+    argv += ["--out", args.out, "--steps", str(args.steps), "--data", *args.data, "--batch-size", "2",
+             "--checkpoint-every", "100000", "--log-every", "10", "--no-progress", "--json", *args.extra]
     with contextlib.redirect_stdout(io.StringIO()) as summary:
         code = cli(argv)
     if code:
         raise SystemExit(f"pointworld train failed ({code})")
+    world = int(os.environ.get("WORLD_SIZE", "1"))  # under torchrun only rank 0 prints the CLI's summary
+    if int(os.environ.get("RANK", "0")):
+        return
     final_loss = json.loads(summary.getvalue().strip().splitlines()[-1])["final_loss"]
     cpu, wall = cpu[args.skip :], wall[args.skip :]
     mm = matmul_seconds(clock=time.process_time)
     clips = 2 * len(cpu)
     json.dump({
-        "pointworld": str(Path(pointworld.__file__).parent), "steps_timed": len(cpu), "extra": args.extra,
+        "pointworld": str(Path(pointworld.__file__).parent), "command": args.command, "steps_timed": len(cpu),
+        "extra": args.extra,
         "cpu_s_per_step": sum(cpu) / len(cpu), "wall_s_per_step": sum(wall) / len(wall),
         "cpu_s_per_step_median": statistics.median(cpu), "clips_per_cpu_s": clips / sum(cpu),
         "clips_per_wall_s": clips / sum(wall), "matmul_fp32_s": mm, "step_in_matmul_units": statistics.median(cpu) / mm,
-        "final_loss": final_loss, "torch_threads": torch.get_num_threads(),
+        "final_loss": final_loss, "torch_threads": torch.get_num_threads(), "processes": world,
     }, sys.stdout)  # fmt: skip
     sys.stdout.write("\n")
 

@@ -29,6 +29,11 @@ export OMP_NUM_THREADS=1
 # Each `train` command takes one DataLoader worker by default (on 2+ CPUs): it reads and decodes the clips and
 # computes their robot distances, and the model is the same step for step. A lone stage-5 training took 1.2-1.3x
 # less wall time per step; the two trainings side by side here lost nothing to their workers (measured).
+# The trainings that run alone (stages 4 and 5) run as PROCS DDP processes (`train --processes`), one core each:
+# the same run to float rounding, 1.1-1.4x less wall time per step than one process on 2 cores (four rounds of
+# benchmarks/train_step.py; README, "Both cores for one job"). The shipped model's stages 4 and 5 ran as one process; PROCS=1 reruns them that way,
+# and a run folder resumes only with the process count that started it.
+PROCS=${PROCS:-2}
 
 CYCLES="2400 4400 6000"  # the run is resumed to each total in turn: three warm-restarted cosine cycles
 BATCH=2           # clips per step
@@ -185,7 +190,7 @@ data4=(--data "$WORK/data/train_s1" "$WORK/data/train_s4" "$WORK/data/train_s5" 
        --domain-weights 320 192 512 512)
 stage4=(--preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs --gate-loss-weight 1.0
         --motion-gate --motion-loss-weight 0.2 --robot-token-cell 0.03 "${data4[@]}" --batch-size $BATCH
-        --checkpoint-every 100 --log-every 10 --no-progress --json)
+        --processes $PROCS --checkpoint-every 100 --log-every 10 --no-progress --json)
 $PW train "${stage4[@]}" --init-from "$WORK/pw_stage3" --out "$WORK/pw_stage4" --lr 2e-4 --warmup-steps 30 \
     --steps 5000 > "$WORK/train_pw_stage4.json" 2>> "$WORK/train_pw_stage4.log"
 $PW train "${stage4[@]}" --gate-balanced --init-from "$WORK/pw_stage4" --out "$WORK/pw_stage4b" --lr 1e-4 \
@@ -215,7 +220,8 @@ $PY recipes/ship_checkpoint.py --run "$WORK/pw_stage4c" --eval "$WORK/eval4_test
 #      an i.i.d. draw of the same generator, 512 clips), then evaluation and shipping as in step 9.
 stage5=(--preset tiny --robot-follow-features --robot-follow-gate --robot-follow-gate-inputs --robot-follow-mixture
         --gate-loss-weight 1.0 --gate-balanced --motion-gate --motion-loss-weight 0.2 --robot-token-cell 0.03
-        --data "$WORK/data/train_s6" --batch-size $BATCH --checkpoint-every 100 --log-every 10 --no-progress --json)
+        --data "$WORK/data/train_s6" --batch-size $BATCH --processes $PROCS --checkpoint-every 100 --log-every 10
+        --no-progress --json)
 $PW train "${stage5[@]}" --init-from "$WORK/pw_stage4c" --out "$WORK/pw_stage5" --lr 2e-4 --warmup-steps 50 \
     --steps 2000 > "$WORK/train_pw_stage5.json" 2>> "$WORK/train_pw_stage5.log"
 $PW eval --checkpoint "$WORK/pw_stage5" --data "$WORK/data/val_s3" --max-clips 64 --baselines zero_motion,gripper_follow \

@@ -54,11 +54,13 @@ def _command_name(argv: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    raw_argv = list(argv)
     debug = "--debug" in argv  # global flag, accepted anywhere on the line
     argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
     args.command = _command_name(argv) or args.command
+    args.argv = raw_argv  # the whole command line, for a handler that runs itself again (train --processes)
     try:
         return int(args.func(args) or 0)
     except CorruptFileError as exc:

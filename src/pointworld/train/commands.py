@@ -3,8 +3,9 @@
     pointworld train --preset tiny --data SIM_DIR [REAL_DIR ...] [--domain-weights 0.5 0.5] \
         [--eval-data DIR] --out RUN [--steps N] [--batch-size B] [--model gbnd] ...
 
-Multi-process: `torchrun --nproc-per-node P -m pointworld.cli train ...` (gloo on CPU, NCCL on GPU;
-multi-node through torchrun's own flags). Rerunning the same command resumes from RUN's newest checkpoint.
+Multi-process: `pointworld train ... --processes P` on one machine (it starts torchrun itself, train/launch.py),
+or `torchrun --nproc-per-node P -m pointworld.cli train ...` (gloo on CPU, NCCL on GPU; multi-node through
+torchrun's own flags). Rerunning the same command resumes from RUN's newest checkpoint.
 """
 
 from __future__ import annotations
@@ -67,6 +68,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=default_workers(),
                    help="DataLoader workers per process (default: 1 where the process may use 2+ CPUs, else 0; 0 "
                         "reads clips in the training process)")  # fmt: skip
+    p.add_argument("--processes", type=int, default=1,
+                   help="train as this many local DDP processes (torchrun --standalone, one torch thread each "
+                        "on CPU): the same run to float rounding, and how one training uses several CPU cores; "
+                        "--batch-size must divide by it; resume with the same count")
     p.add_argument("--log-every", type=int, default=d.log_every)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--keep-checkpoints", type=int, default=d.keep_checkpoints)
@@ -190,8 +195,19 @@ def _config(args: argparse.Namespace) -> TrainConfig:
 
 def run_train(args: argparse.Namespace) -> int:
     from pointworld.train.distributed import init_distributed
+    from pointworld.train.launch import launch_local, under_launcher
     from pointworld.train.trainer import Trainer
 
+    if args.processes < 1:
+        raise ValueError(f"--processes: expected at least 1, got {args.processes}")
+    if args.processes > 1 and not under_launcher():
+        if args.batch_size % args.processes:
+            raise ValueError(f"--batch-size {args.batch_size} does not divide into --processes {args.processes}; "
+                             "pick a batch size that is a multiple of the process count")
+        for d in args.data:  # fail here with one line, not once per process inside torchrun
+            if not Path(d).is_dir():
+                raise FileNotFoundError(f"--data: no such folder {d}")
+        return launch_local(args.argv, args.processes)
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
     preprocess = run_preprocess_config(dataclasses.asdict(cfg))

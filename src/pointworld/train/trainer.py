@@ -410,7 +410,7 @@ class Trainer:
         bar = tqdm(total=cfg.steps, initial=self.step, disable=not (self.progress and main), unit="step",
                    dynamic_ncols=True)
         self.model.train()
-        rate, parts, last_eval = 0.0, {}, None
+        rate, row, last_eval = 0.0, {}, None
         try:
             while self.step < cfg.steps:
                 t0 = time.perf_counter()
@@ -446,7 +446,7 @@ class Trainer:
             "out": str(self.out),
             "steps": self.step,
             "resumed_from": self.resumed_from,
-            "final_loss": parts.get("loss", float("nan")),
+            "final_loss": row.get("loss", float("nan")),  # the last step's, averaged over processes (as logged)
             "clips_per_s": rate,
             "elapsed_s": self.elapsed,
             "eval": last_eval,
