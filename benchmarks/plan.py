@@ -3,7 +3,12 @@ profile, and the planner's own overhead (splines, IK residuals, costs, weighting
 dynamics time. Prints one JSON object (and writes it to --out when given).
 
 Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/plan.py \
-        [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] [--out FILE]
+        [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
+        [--dynamics-threads 1 2] [--out FILE]
+
+--dynamics-threads: the learned dynamics' forwarding threads (pointworld.parallel; `plan run --threads`), each
+value measured in turn in the same run; the rates and the full plan are reported per value, and the profile
+estimates use the first.
 
 The scene is a benchmark family's start capture prepared as `plan run` prepares it (near-task region,
 1.5 cm voxels). Candidates/s counts one H = 10 window per candidate (one model call covers K of them).
@@ -38,9 +43,9 @@ def _candidates(env, cfg, K: int, seed: int = 0):
     return offsets_to_candidates(basis.offsets(controls), env.tcp_pose(), env.openness(), cfg)
 
 
-def window_rate(world_model, scene, env, cfg, K: int, repeats: int) -> dict:
-    """Candidate-windows per second of the learned dynamics with K candidates per model call."""
-    dyn = model_dynamics(world_model, batch_size=K)
+def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int = 1) -> dict:
+    """Candidate-windows per second of the learned dynamics with K candidates per call, on `threads` threads."""
+    dyn = model_dynamics(world_model, batch_size=K, threads=threads)
     cands = _candidates(env, cfg, K).window(0, world_model.horizon)
     dyn(scene, cands.select(slice(0, 1)))  # warm-up
     times, cpu = [], []
@@ -51,8 +56,26 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int) -> dict:
         cpu.append(time.process_time() - cpu_tic)
     best = min(times)
     # process CPU time too: on a shared machine the wall time also measures the neighbours
-    return {"K": K, "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
+    return {"K": K, "dynamics_threads": threads,
+            "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
             "candidates_per_cpu_s": K / min(cpu), "repeats": repeats}
+
+
+def measured_plan(world_model, prepared, env, cfg, threads: int, profile: str):
+    """One full plan with the model on `threads` threads, IK residual included: (its row, the plan, timings)."""
+    dyn = model_dynamics(world_model, batch_size=cfg.batch_size, threads=threads)
+    tic, cpu_tic = time.perf_counter(), time.process_time()
+    plan = plan_mppi(prepared.scene, env.tcp_pose(), env.openness(), dyn, prepared.task, cfg, arm_reachability(env))
+    wall, cpu = time.perf_counter() - tic, time.process_time() - cpu_tic
+    t = plan.timings
+    row = {
+        "profile": profile, "dynamics_threads": threads,
+        "samples": cfg.num_samples, "iterations": cfg.iterations, "wall_s": wall, "cpu_s": cpu,
+        "dynamics_s": t["dynamics_s"], "planner_s": t["planner_s"],
+        "planner_overhead_fraction": t["planner_s"] / t["dynamics_s"],
+        "model_calls": plan.dynamics_calls, "candidates": plan.candidates_evaluated,
+    }  # fmt: skip
+    return row, plan, t
 
 
 def main() -> None:
@@ -62,7 +85,9 @@ def main() -> None:
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 16, 64, 256])
     parser.add_argument("--measure-profile", default="bench", help="profile planned in full with the model")
     parser.add_argument("--checkpoint", type=Path, default=None)
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of this process")
+    parser.add_argument("--dynamics-threads", type=int, nargs="+", default=[1],
+                        help="forwarding threads of the learned dynamics, each measured (default 1)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -72,25 +97,18 @@ def main() -> None:
     world_model, checkpoint = load_planning_model(args.checkpoint)
     cfg = mppi_profile(args.measure_profile)
     result = {
-        "family": args.family, "index": args.index, "threads": args.threads, "checkpoint": str(checkpoint),
+        "family": args.family, "index": args.index, "threads": args.threads,
+        "dynamics_threads": args.dynamics_threads, "checkpoint": str(checkpoint),
         "num_scene_points": prepared.scene.num_points, "num_robot_points": 500,
         "window": world_model.horizon,
     }  # fmt: skip
-    rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 16 else 1) for K in args.ks]
-    result["learned_dynamics"] = rates
-
-    # one full plan with the model, IK residual included
-    dyn = model_dynamics(world_model, batch_size=cfg.batch_size)
-    tic = time.perf_counter()
-    plan = plan_mppi(prepared.scene, env.tcp_pose(), env.openness(), dyn, prepared.task, cfg, arm_reachability(env))
-    wall = time.perf_counter() - tic
-    t = plan.timings
-    result["measured_plan"] = {
-        "profile": args.measure_profile, "samples": cfg.num_samples, "iterations": cfg.iterations,
-        "wall_s": wall, "dynamics_s": t["dynamics_s"], "planner_s": t["planner_s"],
-        "planner_overhead_fraction": t["planner_s"] / t["dynamics_s"],
-        "model_calls": plan.dynamics_calls, "candidates": plan.candidates_evaluated,
-    }  # fmt: skip
+    all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 16 else 1, n)
+                 for n in args.dynamics_threads for K in args.ks]  # fmt: skip
+    result["learned_dynamics"] = all_rates
+    plans = [measured_plan(world_model, prepared, env, cfg, n, args.measure_profile) for n in args.dynamics_threads]
+    result["measured_plan"], result["measured_plan_by_threads"] = plans[0][0], [p for p, _, _ in plans]
+    _, plan, t = plans[0]
+    rates = [r for r in all_rates if r["dynamics_threads"] == args.dynamics_threads[0]]
     windows = -(-cfg.horizon // world_model.horizon)
     overhead_per_candidate = t["planner_s"] / plan.candidates_evaluated
     # seconds per candidate-window in the real plan, rescaled by the single-call rates at other batch sizes

@@ -123,3 +123,16 @@ def test_model_dynamics_window_equals_world_model_predict_on_the_centred_scene()
         np.testing.assert_allclose(out[k], ref + centre, atol=1e-5)
     with pytest.raises(ValueError, match="flows"):
         model_dynamics(wm).window_fn(torch.as_tensor(scene.points)[None], scene, robot_flows_for(cands, 0, 5))
+
+
+def test_model_dynamics_on_two_threads_predicts_what_one_thread_does():
+    """Candidates forwarded by two threads at once (pointworld.parallel) get the predictions one thread gives them
+    (to float rounding: the batches are split differently), and every window call is counted once."""
+    wm, scene = _world_model(), _scene()
+    cands = _candidates(5, 20)  # two windows of the model's H = 10
+    one = model_dynamics(wm, batch_size=16, threads=1)
+    two = model_dynamics(wm, batch_size=16, threads=2)
+    np.testing.assert_allclose(two(scene, cands), one(scene, cands), atol=1e-5)
+    assert (one.calls, two.calls) == (2, 4)  # one batch of 5 / batches of 3 and 2, two windows each
+    with pytest.raises(ValueError, match="threads"):
+        model_dynamics(wm, threads=0)

@@ -80,8 +80,9 @@ def summarise(episodes: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def run_bench(bench: BenchConfig, cfg: MPPIConfig, out: Path, world_model=None, checkpoint: str | None = None,
-              progress: bool = True) -> dict[str, Any]:  # fmt: skip
-    """Run (or resume) the benchmark; writes `out` (JSON summary) and `<out>.episodes.jsonl`."""
+              progress: bool = True, threads: int | None = None) -> dict[str, Any]:  # fmt: skip
+    """Run (or resume) the benchmark; writes `out` (JSON summary) and `<out>.episodes.jsonl`. threads: the
+    model's forwarding threads (run_task); not a setting of the episodes, which resume across thread counts."""
     from tqdm import tqdm
 
     from pointworld.plan.families import default_task, make_env
@@ -114,7 +115,7 @@ def run_bench(bench: BenchConfig, cfg: MPPIConfig, out: Path, world_model=None, 
                 for _, _, dyn, mode in pending:
                     env.restore_state(start)
                     every = bench.replan_every if mode == "replan" else None
-                    report, _ = run_task(env, task, dyn, cfg, world_model, replan_every=every)
+                    report, _ = run_task(env, task, dyn, cfg, world_model, replan_every=every, threads=threads)
                     record = {
                         "family": family, "index": index, "dynamics": dyn, "mode": mode, "settings": settings,
                         **{k: report[k] for k in ("success", "measured", "final_error_m", "start_error_m",

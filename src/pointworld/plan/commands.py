@@ -24,6 +24,10 @@ def _add_planner_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="auto",
                    help="model arithmetic; auto (default): bf16 where the CPU has AMX / AVX-512 BF16 (1.7x the fp32 "
                    "candidate rate, mean 0.05 mm from fp32), else fp32")  # fmt: skip
+    p.add_argument("--threads", type=int, default=None,
+                   help="threads forwarding the model's candidate batches at once, one torch thread each on a 2-core "
+                   "CPU (default: the available CPUs, at most 8, on CPU; 1 on a GPU). 2 threads on 2 cores: 1.3-1.4x "
+                   "the candidates/s of one forward with torch's two intra-op threads")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="planner noise seed")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
@@ -73,6 +77,12 @@ def _mppi(args: argparse.Namespace, default: str):
     return dataclasses.replace(cfg, **over)
 
 
+def _threads(args: argparse.Namespace) -> int | None:
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads: expected at least 1, got {args.threads}")
+    return args.threads
+
+
 def load_planning_model(checkpoint: Path | None, precision: str = "fp32"):
     """(WorldModel, or the release model of a converted checkpoint; checkpoint folder) through the package's one
     checkpoint loader (pointworld.model.checkpoints); default: the checkpoint shipped in pointworld/checkpoints/tiny."""
@@ -120,7 +130,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"pointworld plan run: {message}", file=sys.stderr, flush=True)
 
     report, arrays = run_task(env, task, args.dynamics, cfg, world_model,
-                              replan_every=args.replan_every if args.replan else None, progress=say)  # fmt: skip
+                              replan_every=args.replan_every if args.replan else None, progress=say,
+                              threads=_threads(args))  # fmt: skip
     after = env.render_rgb()
     env.close()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -161,6 +172,6 @@ def _bench(args: argparse.Namespace) -> int:
         world_model, checkpoint = load_planning_model(args.checkpoint, args.precision)
     bench = BenchConfig(families, configs, 0, dynamics, modes, args.replan_every)
     result = run_bench(bench, cfg, args.out, world_model, str(checkpoint) if checkpoint else None,
-                       progress=not args.no_progress)  # fmt: skip
+                       progress=not args.no_progress, threads=_threads(args))  # fmt: skip
     emit({"out": str(args.out), "table": result["table"], "wall_s": result["wall_s_this_run"]}, args.json)
     return 0

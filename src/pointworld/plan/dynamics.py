@@ -23,12 +23,14 @@ Every dynamics counts its forward calls in `.calls` (model calls per plan are re
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
 import torch
 
+from pointworld.parallel import default_threads, split, thread_map
 from pointworld.plan.candidates import CandidateFlows, Candidates, robot_flows_for
 from pointworld.types import PackedBatch, SceneState, offsets_from_counts
 
@@ -48,21 +50,29 @@ class ChunkedDynamics:
     """A window model of horizon `window` turned into an L-step Dynamics by chaining windows.
 
     window_fn: see WindowFn; window: H, the steps per window (a last shorter window is padded by holding
-    the final robot pose, and only its first steps are kept); batch_size: candidates per window_fn call.
+    the final robot pose, and only its first steps are kept); batch_size: candidates per window_fn call;
+    threads: batches rolled out at once on that many threads (pointworld.parallel; window_fn must then be
+    thread-safe, as WorldModel's forward is). With threads > 1 the candidates are split into at least that
+    many batches, so a K below threads x batch_size still keeps every thread busy.
     """
 
-    def __init__(self, window_fn: WindowFn, window: int, batch_size: int = 64, name: str = "chunked") -> None:
+    def __init__(self, window_fn: WindowFn, window: int, batch_size: int = 64, name: str = "chunked",
+                 threads: int = 1) -> None:  # fmt: skip
         if window < 1:
             raise ValueError(f"window: must be >= 1, got {window}")
         if batch_size < 1:
             raise ValueError(f"batch_size: must be >= 1, got {batch_size}")
+        if threads < 1:
+            raise ValueError(f"threads: must be >= 1, got {threads}")
         self.window_fn, self.window, self.batch_size, self.name = window_fn, int(window), int(batch_size), name
+        self.threads = int(threads)
         self.calls = 0
         """window_fn calls so far (one per window per batch of candidates)."""
 
     def __call__(self, scene: SceneState, candidates: Candidates) -> np.ndarray:
-        out = [self._rollout(scene, candidates.select(slice(s, s + self.batch_size)))
-               for s in range(0, candidates.num_candidates, self.batch_size)]  # fmt: skip
+        batches = split(candidates.num_candidates, self.batch_size, self.threads)
+        out = thread_map(lambda part: self._rollout(scene, candidates.select(part)), batches, self.threads)
+        self.calls += len(batches) * math.ceil(candidates.num_steps / self.window)  # here: threads share self
         return np.concatenate(out)
 
     def _rollout(self, scene: SceneState, candidates: Candidates) -> np.ndarray:
@@ -73,7 +83,6 @@ class ChunkedDynamics:
         for start in range(0, L, self.window):
             flows = robot_flows_for(padded, start, start + self.window)  # (K, H + 1, R, 3)
             predicted = self.window_fn(points, scene, flows)  # (K, H, N, 3)
-            self.calls += 1
             steps.append(predicted[:, : min(self.window, L - start)])
             points = predicted[:, -1]  # the next window starts from the scene predicted at this one's end
         return torch.cat(steps, dim=1).numpy().astype(np.float32)  # (K, L, N, 3)
@@ -149,9 +158,12 @@ def model_window_fn(world_model) -> WindowFn:
     return window
 
 
-def model_dynamics(world_model, batch_size: int = 16) -> ChunkedDynamics:
-    """The learned dynamics: a WorldModel chained over windows of its horizon, K candidates per call."""
-    return ChunkedDynamics(model_window_fn(world_model), world_model.horizon, batch_size, name="model")
+def model_dynamics(world_model, batch_size: int = 16, threads: int | None = None) -> ChunkedDynamics:
+    """The learned dynamics: a WorldModel chained over windows of its horizon, K candidates per call, on
+    `threads` threads (default pointworld.parallel.default_threads: the available CPUs on a CPU, one on a GPU)."""
+    threads = default_threads(world_model.device) if threads is None else threads
+    return ChunkedDynamics(model_window_fn(world_model), world_model.horizon, batch_size, name="model",
+                           threads=threads)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------------

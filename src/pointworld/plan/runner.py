@@ -94,8 +94,9 @@ def prepare(env, task: Task, voxel: float = PLAN_VOXEL, radius: float | None = P
     return Prepared(sub, sub_ids, TaskPoints(idx, targets, sub.points[idx].astype(np.float64)), keep)
 
 
-def build_dynamics(name: str, env, cfg: MPPIConfig, world_model=None) -> Dynamics:
-    """The named dynamics for planning in `env` (the model needs a WorldModel)."""
+def build_dynamics(name: str, env, cfg: MPPIConfig, world_model=None, threads: int | None = None) -> Dynamics:
+    """The named dynamics for planning in `env` (the model needs a WorldModel; `threads`: its forwarding threads,
+    default pointworld.parallel.default_threads)."""
     if name == "oracle":
         from pointworld.plan.oracle import OracleDynamics
 
@@ -112,7 +113,7 @@ def build_dynamics(name: str, env, cfg: MPPIConfig, world_model=None) -> Dynamic
             return official_dynamics(world_model, capture.views if capture is not None else [], cfg.batch_size)
         if world_model.horizon != cfg.window:
             cfg = dataclasses.replace(cfg, window=world_model.horizon)
-        return model_dynamics(world_model, batch_size=cfg.batch_size)
+        return model_dynamics(world_model, batch_size=cfg.batch_size, threads=threads)
     if name == "zero_motion":
         return zero_motion_dynamics(cfg.window, cfg.batch_size)
     if name == "gripper_follow":
@@ -148,8 +149,10 @@ def run_task(
     world_model=None,
     replan_every: int | None = None,
     progress: Callable[[str], None] | None = None,
+    threads: int | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Plan and execute `task` in `env` (at its start state) with the named dynamics.
+    """Plan and execute `task` in `env` (at its start state) with the named dynamics (the model's forwards on
+    `threads` threads; see build_dynamics).
 
     Returns (report, arrays): report is JSON-ready (cost terms of every plan, success and the measured
     values, executed task-point error, timings, model calls); arrays hold what the picture needs (start
@@ -157,7 +160,7 @@ def run_task(
     """
     tic = time.perf_counter()
     prepared = prepare(env, task)
-    dynamics = build_dynamics(dynamics_name, env, cfg, world_model)
+    dynamics = build_dynamics(dynamics_name, env, cfg, world_model, threads)
     observe = tracked_observer(env, prepared)
     openness = task.gripper.openness if task.gripper.pregrasp is None else env.openness()
     prepare_s = time.perf_counter() - tic
