@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch
+from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch, robot_kdtree
 
 
 def _brute(scene, robot):
@@ -39,3 +39,16 @@ def test_torch_packed_matches_brute_force_per_clip(rng, method):
     np.testing.assert_allclose(
         got.numpy()[:, :120], nearest_robot_distance(scenes[0], robots[0]), rtol=1e-5, atol=1e-6
     )
+
+
+def test_robot_kdtree_gives_scipys_default_tree_distances_bit_for_bit(rng):
+    """The tree's build settings are for speed only: the same nearest distances, to the last bit, as scipy's default
+    tree, on a clustered gripper-like cloud (where the two split rules build different trees) and a uniform one."""
+    from scipy.spatial import cKDTree
+
+    scene = rng.uniform(-0.3, 0.3, size=(2000, 3))
+    for robot in (rng.normal(0, 0.03, size=(500, 3)) + [0.1, 0, 0.1], rng.uniform(-0.3, 0.3, size=(500, 3))):
+        got, got_index = robot_kdtree(robot).query(scene, k=1)
+        want, _ = cKDTree(robot).query(scene, k=1)
+        assert np.array_equal(got, want)
+        np.testing.assert_allclose(np.linalg.norm(scene - robot[got_index], axis=1), got, rtol=1e-12)

@@ -23,7 +23,7 @@ import dataclasses
 import torch
 
 from pointworld.geometry.differences import DEFAULT_DT, finite_differences
-from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch
+from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch, robot_kdtree
 from pointworld.types import FlowClip, PackedBatch
 
 DT = DEFAULT_DT
@@ -136,9 +136,7 @@ def robot_follow_displacements(batch: PackedBatch) -> torch.Tensor:
 def _nearest_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
     """(M,) index into ref (R, 3) of each query point's (M, 3) nearest ref point; blocked to bound memory."""
     if query.device.type == "cpu":
-        from scipy.spatial import cKDTree
-
-        _, index = cKDTree(ref.detach().double().numpy()).query(query.detach().double().numpy(), k=1)
+        _, index = robot_kdtree(ref.detach().double().numpy()).query(query.detach().double().numpy(), k=1)
         return torch.from_numpy(index).long()
     parts = [torch.cdist(query[i : i + block], ref).argmin(dim=1) for i in range(0, query.shape[0], block)]
     return torch.cat(parts) if parts else query.new_zeros(0, dtype=torch.long)

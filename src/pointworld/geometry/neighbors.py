@@ -14,6 +14,18 @@ from scipy.spatial import cKDTree
 PAIR_BUDGET = 16 * 1024 * 1024
 
 
+def robot_kdtree(points: np.ndarray) -> cKDTree:
+    """A kd-tree over one step's robot points (R, 3), built for nearest-neighbour queries from the scene.
+
+    Sliding-midpoint splits (balanced_tree=False) and no node shrinking (compact_nodes=False): build + query
+    took 1.03-1.14x less time than scipy's default median splits on simulated training clips (3.3k-3.7k scene
+    points, 500 robot points) and 1.3-1.65x less on benchmarks/model.py's synthetic gripper blobs (1k-12k
+    scene points; `benchmarks/kdtree.py --data DIR`). The nearest distance is exact either way; only which of
+    two equally near points is returned may differ.
+    """
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
 def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray) -> np.ndarray:
     """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) float32 distances (one kd-tree per step)."""
     scene_points = np.asarray(scene_points, dtype=np.float64)
@@ -24,7 +36,7 @@ def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray
         raise ValueError(f"robot_positions: expected shape (T, R>0, 3), got {robot_positions.shape}")
     out = np.empty((robot_positions.shape[0], len(scene_points)), dtype=np.float32)
     for t, robot in enumerate(robot_positions):
-        out[t] = cKDTree(robot).query(scene_points, k=1)[0]
+        out[t] = robot_kdtree(robot).query(scene_points, k=1)[0]
     return out
 
 
