@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from pointworld.cli import main
 from pointworld.data.shards import ShardWriter
@@ -65,6 +66,8 @@ def test_two_processes_train_the_one_process_run(shard_dir, tmp_path, capfd):
 @pytest.mark.parametrize(("more", "problem"), [
     (["--processes", "0"], "--processes: expected at least 1"),
     (["--processes", "3"], "--batch-size 2 does not divide into --processes 3"),
+    pytest.param(["--processes", "2", "--device", "cuda"], "each process takes one",
+                 marks=pytest.mark.skipif(torch.cuda.device_count() >= 2, reason="this machine has 2 GPUs")),
 ])  # fmt: skip
 def test_a_process_count_that_cannot_work_is_refused_before_anything_starts(shard_dir, tmp_path, capfd, more,
                                                                             problem):  # fmt: skip

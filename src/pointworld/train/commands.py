@@ -193,6 +193,18 @@ def _config(args: argparse.Namespace) -> TrainConfig:
     )
 
 
+def _check_gpus_for(processes: int, device: str | None) -> None:
+    """Each GPU process takes cuda:LOCAL_RANK, so a GPU run needs a GPU per process."""
+    import torch
+
+    if device == "cpu" or not (device == "cuda" or torch.cuda.is_available()):
+        return
+    gpus = torch.cuda.device_count()
+    if processes > gpus:
+        raise ValueError(f"--processes {processes}: this machine has {gpus} GPU(s) and each process takes one; "
+                         f"use --processes {max(gpus, 1)}, or --device cpu")
+
+
 def run_train(args: argparse.Namespace) -> int:
     from pointworld.train.distributed import init_distributed
     from pointworld.train.launch import launch_local, under_launcher
@@ -207,6 +219,7 @@ def run_train(args: argparse.Namespace) -> int:
         for d in args.data:  # fail here with one line, not once per process inside torchrun
             if not Path(d).is_dir():
                 raise FileNotFoundError(f"--data: no such folder {d}")
+        _check_gpus_for(args.processes, args.device)
         return launch_local(args.argv, args.processes)
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
