@@ -131,8 +131,10 @@ def candidate_flows(robot, k: int, sigma: float = 0.01, seed: int = 2) -> list:
 
 
 def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], device: str, precision: str,
-                max_batch: int, repeats: int = 1, robot_token_cell: float = 0.0) -> list[dict]:  # fmt: skip
-    """Throughput of WorldModel.predict with K candidate robot motions for one scene (max_batch per forward).
+                max_batch: int, repeats: int = 1, robot_token_cell: float = 0.0,
+                threads: int = 1) -> list[dict]:  # fmt: skip
+    """Throughput of WorldModel.predict with K candidate robot motions for one scene (max_batch per forward,
+    `threads` forwards at once: WorldModel(threads=...)).
 
     Wall and process CPU seconds (the median of `repeats` calls after a warm-up call with the same K), each
     also in units of a 2048^3 float32 matmul timed right before.
@@ -145,7 +147,7 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
     cfg = _with_token_cell(model_preset(preset), robot_token_cell)
     clip = make_clip(np.random.default_rng(1), num_points, num_robot, cfg.horizon)
     rows = []
-    wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch)
+    wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch, threads=threads)
     for k in ks:
         flows = candidate_flows(clip.robot, k)
         wm.predict(clip.scene, flows[: min(k, max_batch)])  # warm-up at this batch size
@@ -159,7 +161,7 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
         dt, dc = statistics.median(wall), statistics.median(cpu)
         rows.append({
             "preset": preset, "precision": precision, "robot_token_cell": robot_token_cell, "K": k,
-            "max_batch": max_batch, "scene_points": num_points,
+            "max_batch": max_batch, "candidate_threads": threads, "scene_points": num_points,
             "robot_points_per_step": num_robot, "seconds": dt, "cpu_seconds": dc, "candidates_per_s": k / dt,
             "candidates_per_cpu_s": k / dc, "matmul_fp32_s": mm, "units_per_candidate": dt / k / mm,
         })  # fmt: skip
@@ -176,6 +178,9 @@ def main() -> None:
     ap.add_argument("--max-batch", type=int, default=16,
                     help="candidates per forward in the batched-K runs (per-candidate cost was lowest at 16)")
     ap.add_argument("--batched-repeats", type=int, default=3)
+    ap.add_argument("--candidate-threads", type=int, default=1,
+                    help="WorldModel(threads=N) in the batched-K runs: N forwards at once, each on --threads torch "
+                         "threads (pointworld.parallel)")
     ap.add_argument("--skip-forward", action="store_true", help="only the batched-K throughput")
     ap.add_argument("--batched-preset", default="tiny")
     ap.add_argument("--batched-points", type=int, default=1000)
@@ -225,7 +230,7 @@ def main() -> None:
     ks = [int(k) for k in args.ks.split(",") if k]
     result["batched_k"] = run_batched(args.batched_preset, args.batched_points, args.robot_points, ks,
                                       args.device, precision, args.max_batch, args.batched_repeats,
-                                      args.robot_token_cell)  # fmt: skip
+                                      args.robot_token_cell, args.candidate_threads)  # fmt: skip
     # matmul again at the end: the machine is shared, so the reference brackets the run
     result["matmul_2048_gflops_per_s_end"] = matmul_gflops(torch.device(args.device))
     json.dump(result, sys.stdout, indent=1)

@@ -69,6 +69,10 @@ def test_predict_single_and_batched_candidates_agree(rng):
         np.testing.assert_allclose(pos[k], p1, rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(var[k], v1, rtol=1e-4, atol=1e-5)
     assert np.abs(pos[0] - pos[4]).max() > 1e-4  # different actions, different futures
+    threaded = WorldModel(wm.model, device="cpu", max_batch=2, threads=2)  # batches of 2, 2, 1 on two threads
+    pos2, var2 = threaded.predict(clip.scene, flows)
+    np.testing.assert_array_equal(pos2, pos)  # the same batches as one thread: the same bits, in order
+    np.testing.assert_array_equal(var2, var)
 
 
 def test_predict_rejects_bad_inputs(rng):
@@ -80,6 +84,8 @@ def test_predict_rejects_bad_inputs(rng):
         wm.predict(clip.scene, [])
     with pytest.raises(ValueError, match="max_batch"):
         WorldModel(small_model(), max_batch=0)
+    with pytest.raises(ValueError, match="threads"):
+        WorldModel(small_model(), threads=0)
 
 
 def test_loads_training_checkpoints_of_the_train_package(tmp_path, rng):

@@ -33,6 +33,7 @@ from pointworld.model.tensor_digest import (
     save_deterministic,
     tensor_digest,
 )
+from pointworld.parallel import split, thread_map
 from pointworld.types import FlowClip, PackedBatch, RobotFlows, SceneState
 
 WEIGHTS_FILE = "model.safetensors"
@@ -107,10 +108,11 @@ class WorldModel:
     """A trained PointWorld model ready to roll out scenes (eval mode, no gradients)."""
 
     def __init__(self, model: PointWorldModel, device: str | torch.device | None = None, bf16: bool = False,
-                 max_batch: int = 16, precision: str | None = None) -> None:  # fmt: skip
+                 max_batch: int = 16, precision: str | None = None, threads: int = 1) -> None:  # fmt: skip
         """precision: 'fp32', 'bf16' (autocast; a CPU needs AMX or AVX-512 BF16, else ValueError) or 'auto'
         (bf16 where the device runs it natively); None keeps the older `bf16` flag's meaning (bf16 on CUDA
-        only). max_batch: candidates per forward in predict()."""
+        only). max_batch: candidates per forward in predict(); threads: predict()'s forwards run on this many
+        threads at once, the candidates split so each has work (pointworld.parallel; 1: one after another)."""
         self.device = pick_device(device)
         if self.device.type == "cpu":
             keep_freed_memory()  # batched passes refault their large temporaries otherwise (model.allocator)
@@ -121,12 +123,15 @@ class WorldModel:
         self.bf16 = self.precision == "bf16"
         if max_batch < 1:
             raise ValueError(f"max_batch: expected >= 1, got {max_batch}")
-        self.max_batch = max_batch
+        if threads < 1:
+            raise ValueError(f"threads: expected >= 1, got {threads}")
+        self.max_batch, self.threads = max_batch, threads
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None, bf16: bool = False,
-                        precision: str | None = None, max_batch: int = 16) -> WorldModel:  # fmt: skip
-        return cls(load_model(path), device=device, bf16=bf16, precision=precision, max_batch=max_batch)
+                        precision: str | None = None, max_batch: int = 16, threads: int = 1) -> WorldModel:  # fmt: skip
+        return cls(load_model(path), device=device, bf16=bf16, precision=precision, max_batch=max_batch,
+                   threads=threads)  # fmt: skip
 
     def save(self, path: str | os.PathLike) -> Path:
         return save_model(self.model, path)
@@ -173,15 +178,16 @@ class WorldModel:
         if self.model.image_dim == 0 and scene.features is not None:
             scene = dataclasses.replace(scene, features=None)
         n = scene.num_points
-        out_pos, out_var = [], []
-        for start in range(0, len(flows), self.max_batch):
-            group = flows[start : start + self.max_batch]
-            positions, log_variance = self.predict_batch(pack_candidates(scene, group))
-            k = len(group)
-            out_pos.append(positions.view(self.horizon, k, n, 3).transpose(0, 1).cpu())  # (k, H, N, 3)
-            out_var.append(log_variance.view(self.horizon, k, n).transpose(0, 1).cpu())  # (k, H, N)
-        positions = torch.cat(out_pos).numpy()
-        log_variance = torch.cat(out_var).numpy()
+
+        def forward(group: slice) -> tuple[torch.Tensor, torch.Tensor]:  # (k, H, N, 3), (k, H, N)
+            positions, log_variance = self.predict_batch(pack_candidates(scene, flows[group]))
+            k = group.stop - group.start
+            return (positions.view(self.horizon, k, n, 3).transpose(0, 1).cpu(),
+                    log_variance.view(self.horizon, k, n).transpose(0, 1).cpu())  # fmt: skip
+
+        parts = thread_map(forward, split(len(flows), self.max_batch, self.threads), self.threads)
+        positions = torch.cat([p for p, _ in parts]).numpy()
+        log_variance = torch.cat([v for _, v in parts]).numpy()
         if single:
             return positions[0], log_variance[0]
         return positions, log_variance
