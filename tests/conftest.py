@@ -141,3 +141,14 @@ def random_raw_clip(
         ),
         metadata=metadata,
     )
+
+
+def write_random_shards(out, seed: int, count: int, **clip_kw):
+    """`count` random_raw_clip clips ("clip0", "clip1", ...) of one seed, two per shard, written to `out`."""
+    from pointworld.data.shards import ShardWriter
+
+    rng = np.random.default_rng(seed)
+    with ShardWriter(out, max_clips_per_shard=2) as writer:
+        for i in range(count):
+            writer.write(random_raw_clip(rng, f"clip{i}", **clip_kw))
+    return out

@@ -8,7 +8,8 @@ thread, 9.1-10.0 with two intra-op threads, 12.6-12.8 as two threads of one torc
 outputs (a candidate's prediction does not depend on which thread forwards it).
 
 OpenMP thread counts are per calling thread, so each pool thread sets its own (torch.set_num_threads in the
-pool's initializer) and the caller's setting is left as it was.
+pool's initializer); the caller's count is restored afterwards all the same, for a torch built on a thread pool
+whose count is global.
 """
 
 from __future__ import annotations
@@ -60,6 +61,9 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], threads: int) -> list[R
     threads = min(threads, len(items))
     if threads <= 1:
         return [fn(x) for x in items]
-    intra = max(1, available_cpus() // threads)
-    with ThreadPoolExecutor(threads, initializer=torch.set_num_threads, initargs=(intra,)) as pool:
-        return list(pool.map(fn, items))
+    intra, before = max(1, available_cpus() // threads), torch.get_num_threads()
+    try:
+        with ThreadPoolExecutor(threads, initializer=torch.set_num_threads, initargs=(intra,)) as pool:
+            return list(pool.map(fn, items))
+    finally:
+        torch.set_num_threads(before)

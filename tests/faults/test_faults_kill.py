@@ -7,14 +7,13 @@ import csv
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 from pointworld.cli import main
-from pointworld.data.shards import MANIFEST_NAME, ShardWriter
+from pointworld.data.shards import MANIFEST_NAME
 from pointworld.train.checkpoint import list_checkpoints, load_checkpoint
-from tests.conftest import random_raw_clip
+from tests.conftest import write_random_shards
 from tests.faults import damage
 from tests.faults.killer import run_killed, small_sim
 
@@ -49,12 +48,7 @@ def test_sim_generate_killed_twice_resumes_to_the_uninterrupted_bytes(tmp_path, 
 
 @pytest.fixture(scope="module")
 def shard_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("kill_shards")
-    rng = np.random.default_rng(11)
-    with ShardWriter(out, max_clips_per_shard=2) as writer:
-        for i in range(3):
-            writer.write(random_raw_clip(rng, f"clip{i}", frames=4, points=40, size=(8, 6)))
-    return out
+    return write_random_shards(tmp_path_factory.mktemp("kill_shards"), 11, 3, frames=4, points=40, size=(8, 6))
 
 
 def _log_rows(run: Path) -> list[tuple[str, str]]:

@@ -16,19 +16,13 @@ import pytest
 import torch
 
 from pointworld.cli import main
-from pointworld.data.shards import ShardWriter
 from pointworld.train.launch import torchrun_command, without_processes_flag
-from tests.conftest import random_raw_clip
+from tests.conftest import write_random_shards
 
 
 @pytest.fixture(scope="module")
 def shard_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("launch_shards")
-    rng = np.random.default_rng(3)
-    with ShardWriter(out, max_clips_per_shard=2) as writer:
-        for i in range(4):
-            writer.write(random_raw_clip(rng, f"clip{i}", frames=4, points=40, size=(8, 6)))
-    return out
+    return write_random_shards(tmp_path_factory.mktemp("launch_shards"), 3, 4, frames=4, points=40, size=(8, 6))
 
 
 def _argv(shard_dir, out, steps=3, *more):

@@ -26,8 +26,8 @@ def _add_planner_args(p: argparse.ArgumentParser) -> None:
                    "candidate rate, mean 0.05 mm from fp32), else fp32")  # fmt: skip
     p.add_argument("--threads", type=int, default=None,
                    help="threads forwarding the model's candidate batches at once, one torch thread each on a 2-core "
-                   "CPU (default: the available CPUs, at most 8, on CPU; 1 on a GPU). 2 threads on 2 cores: 1.3-1.4x "
-                   "the candidates/s of one forward with torch's two intra-op threads")  # fmt: skip
+                   "CPU (default: the available CPUs, at most 8, on CPU; 1 on a GPU). 2 threads on 2 cores: 1.1-1.3x "
+                   "the candidates/s of one forward on torch's two intra-op threads, 1.3-1.5x quicker plans")
     p.add_argument("--seed", type=int, default=0, help="planner noise seed")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 

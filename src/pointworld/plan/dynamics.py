@@ -72,7 +72,8 @@ class ChunkedDynamics:
     def __call__(self, scene: SceneState, candidates: Candidates) -> np.ndarray:
         batches = split(candidates.num_candidates, self.batch_size, self.threads)
         out = thread_map(lambda part: self._rollout(scene, candidates.select(part)), batches, self.threads)
-        self.calls += len(batches) * math.ceil(candidates.num_steps / self.window)  # here: threads share self
+        # counted here, not in _rollout, which runs on several threads at once
+        self.calls += len(batches) * math.ceil(candidates.num_steps / self.window)
         return np.concatenate(out)
 
     def _rollout(self, scene: SceneState, candidates: Candidates) -> np.ndarray:
