@@ -44,6 +44,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=22)
     ap.add_argument("--skip", type=int, default=2, help="first steps not timed")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--batch-size", type=int, default=2, help="global batch in clips (the recipe's: 2)")
     ap.add_argument("--command", choices=("stage3", "stage1"), default="stage3",
                     help="stage1: the recipe's first command (`--preset tiny --lr 5e-4 --warmup-steps 50`, from "
                     "scratch), the shipped recipe when issue 10 was filed; it runs on trees of that time too")
@@ -77,8 +78,9 @@ def main() -> None:
         argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate",
                 "--robot-follow-gate-inputs", "--gate-loss-weight", "1.0", "--motion-gate", "--motion-loss-weight",
                 "0.2", "--init-from", init, "--lr", "3e-4", "--warmup-steps", "20"]  # fmt: skip
-    argv += ["--out", args.out, "--steps", str(args.steps), "--data", *args.data, "--batch-size", "2",
-             "--checkpoint-every", "100000", "--log-every", "10", "--no-progress", "--json", *args.extra]
+    argv += ["--out", args.out, "--steps", str(args.steps), "--data", *args.data, "--batch-size",
+             str(args.batch_size), "--checkpoint-every", "100000", "--log-every", "10", "--no-progress", "--json",
+             *args.extra]  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()) as summary:
         code = cli(argv)
     if code:
@@ -89,7 +91,7 @@ def main() -> None:
     final_loss = json.loads(summary.getvalue().strip().splitlines()[-1])["final_loss"]
     cpu, wall = cpu[args.skip :], wall[args.skip :]
     mm = matmul_seconds(clock=time.process_time)
-    clips = 2 * len(cpu)
+    clips = args.batch_size * len(cpu)
     json.dump({
         "pointworld": str(Path(pointworld.__file__).parent), "command": args.command, "steps_timed": len(cpu),
         "extra": args.extra,
