@@ -55,6 +55,9 @@ def test_two_processes_train_the_one_process_run(shard_dir, tmp_path, capfd):
     np.testing.assert_allclose(_losses(tmp_path / "two"), _losses(tmp_path / "one"), rtol=1e-5)
     assert two["final_loss"] == pytest.approx(one["final_loss"], rel=1e-5)
     assert two["final_loss"] == pytest.approx(_losses(tmp_path / "two")[-1], rel=1e-5)
+    # resuming that run in one process would not be exact: refused, with the count that would be
+    assert main(_argv(shard_dir, tmp_path / "two", 4)) == 2
+    assert "rerun with --processes 2" in capfd.readouterr().err
 
 
 @pytest.mark.parametrize(("more", "problem"), [

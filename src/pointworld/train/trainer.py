@@ -292,7 +292,8 @@ class Trainer:
         if meta["world_size"] != self.info.world_size:
             raise ValueError(
                 f"--out {self.out}: checkpoint was written by {meta['world_size']} processes, this run has "
-                f"{self.info.world_size}; exact resume needs the same process count"
+                f"{self.info.world_size}; exact resume needs the same process count: rerun with --processes "
+                f"{meta['world_size']} (or that many torchrun processes), or train into a new --out"
             )
         self.model.load_state_dict(model_state)
         self.optimizer.load_state_dict(optim_state)
