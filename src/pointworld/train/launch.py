@@ -41,12 +41,15 @@ def without_processes_flag(argv: list[str]) -> list[str]:
     return out
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+def _death_signal_setter():
+    """A function for the child, between fork and exec: PR_SET_PDEATHSIG, SIGTERM when the launching process
+    dies. prctl is looked up here, in the parent, so the child only calls it. None where there is no prctl
+    (not Linux): torchrun then outlives a killed launcher, as it does when started by hand."""
     try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG: SIGTERM when the launching process dies
-    except OSError:  # not glibc Linux: torchrun then outlives a killed launcher, as it does when started by hand
-        pass
+        prctl = ctypes.CDLL(None).prctl
+    except (OSError, AttributeError):
+        return None
+    return lambda: prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
 
 
 def torchrun_command(argv: list[str], processes: int) -> list[str]:
@@ -62,8 +65,8 @@ def launch_local(argv: list[str], processes: int) -> int:
     env.setdefault("OMP_NUM_THREADS", "1")
     print(f"pointworld train: {processes} processes (torchrun --standalone); rerun the same command to resume",
           file=sys.stderr)
-    proc = subprocess.Popen(torchrun_command(argv, processes), env=env,
-                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+    setter = _death_signal_setter() if sys.platform.startswith("linux") else None
+    proc = subprocess.Popen(torchrun_command(argv, processes), env=env, preexec_fn=setter)
     try:
         return proc.wait()
     except KeyboardInterrupt:  # the terminal sent SIGINT to torchrun as well; let it stop its processes
