@@ -147,7 +147,8 @@ def run_batched(preset: str, num_points: int, num_robot: int, ks: list[int], dev
     cfg = _with_token_cell(model_preset(preset), robot_token_cell)
     clip = make_clip(np.random.default_rng(1), num_points, num_robot, cfg.horizon)
     rows = []
-    wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch, threads=threads)
+    more = {"threads": threads} if threads != 1 else {}  # left out at 1, so an older tree without it runs
+    wm = WorldModel(PointWorldModel(cfg), device=device, precision=precision, max_batch=max_batch, **more)
     for k in ks:
         flows = candidate_flows(clip.robot, k)
         wm.predict(clip.scene, flows[: min(k, max_batch)])  # warm-up at this batch size
@@ -179,7 +180,7 @@ def main() -> None:
                     help="candidates per forward in the batched-K runs (per-candidate cost was lowest at 16)")
     ap.add_argument("--batched-repeats", type=int, default=3)
     ap.add_argument("--candidate-threads", type=int, default=1,
-                    help="WorldModel(threads=N) in the batched-K runs: N forwards at once, each on --threads torch "
+                    help="WorldModel(threads=N) in the batched-K runs: N forwards at once, each on CPUs / N torch "
                          "threads (pointworld.parallel)")
     ap.add_argument("--skip-forward", action="store_true", help="only the batched-K throughput")
     ap.add_argument("--batched-preset", default="tiny")
