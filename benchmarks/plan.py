@@ -62,7 +62,7 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int
 
 
 def measured_plan(world_model, prepared, env, cfg, threads: int, profile: str):
-    """One full plan with the model on `threads` threads, IK residual included: (its row, the plan, timings)."""
+    """One full plan with the model on `threads` threads, IK residual included: (its row, the plan)."""
     dyn = model_dynamics(world_model, batch_size=cfg.batch_size, threads=threads)
     tic, cpu_tic = time.perf_counter(), time.process_time()
     plan = plan_mppi(prepared.scene, env.tcp_pose(), env.openness(), dyn, prepared.task, cfg, arm_reachability(env))
@@ -75,7 +75,7 @@ def measured_plan(world_model, prepared, env, cfg, threads: int, profile: str):
         "planner_overhead_fraction": t["planner_s"] / t["dynamics_s"],
         "model_calls": plan.dynamics_calls, "candidates": plan.candidates_evaluated,
     }  # fmt: skip
-    return row, plan, t
+    return row, plan
 
 
 def main() -> None:
@@ -106,8 +106,9 @@ def main() -> None:
                  for n in args.dynamics_threads for K in args.ks]  # fmt: skip
     result["learned_dynamics"] = all_rates
     plans = [measured_plan(world_model, prepared, env, cfg, n, args.measure_profile) for n in args.dynamics_threads]
-    result["measured_plan"], result["measured_plan_by_threads"] = plans[0][0], [p for p, _, _ in plans]
-    _, plan, t = plans[0]
+    result["measured_plan"], result["measured_plan_by_threads"] = plans[0][0], [row for row, _ in plans]
+    plan = plans[0][1]
+    t = plan.timings
     rates = [r for r in all_rates if r["dynamics_threads"] == args.dynamics_threads[0]]
     windows = -(-cfg.horizon // world_model.horizon)
     overhead_per_candidate = t["planner_s"] / plan.candidates_evaluated

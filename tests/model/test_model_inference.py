@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 
 import numpy as np
 import pytest
@@ -70,7 +71,10 @@ def test_predict_single_and_batched_candidates_agree(rng):
         np.testing.assert_allclose(var[k], v1, rtol=1e-4, atol=1e-5)
     assert np.abs(pos[0] - pos[4]).max() > 1e-4  # different actions, different futures
     threaded = WorldModel(wm.model, device="cpu", max_batch=2, threads=2)  # batches of 2, 2, 1 on two threads
+    forward, callers = threaded.predict_batch, set()
+    threaded.predict_batch = lambda batch: callers.add(threading.get_ident()) or forward(batch)
     pos2, var2 = threaded.predict(clip.scene, flows)
+    assert callers and threading.get_ident() not in callers  # the forwards ran on the pool's threads
     np.testing.assert_array_equal(pos2, pos)  # the same batches as one thread: the same bits, in order
     np.testing.assert_array_equal(var2, var)
 

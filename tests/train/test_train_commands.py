@@ -219,12 +219,13 @@ def test_train_cli_names_the_bad_flag(shard_dir, tmp_path, capsys, argv):
 
 
 def test_train_takes_one_data_worker_by_default_where_it_may_use_two_cpus(monkeypatch):
+    import os
+
     from pointworld.cli import build_parser
-    from pointworld.train import commands
 
     argv = ["train", "--data", "d", "--out", "o"]
-    monkeypatch.setattr(commands.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     assert build_parser().parse_args(argv).workers == 1
     assert build_parser().parse_args([*argv, "--workers", "0"]).workers == 0
-    monkeypatch.setattr(commands.os, "sched_getaffinity", lambda pid: {3}, raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
     assert build_parser().parse_args(argv).workers == 0  # one CPU: a worker would only compete with the step

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 from pathlib import Path
 
 from pointworld.config import GBNDConfig, LossConfig, TrainConfig, run_preprocess_config
@@ -41,11 +40,9 @@ def default_workers() -> int:
     The worker reads, decodes and prepares clips (PointWorld's robot distances) beside the training step, and the
     model is the same step for step (train/data.py). Measured on 2 cores with the stage-5 flags: a lone training
     took 1.17-1.27x fewer seconds per step, and two trainings side by side (the recipe's) lost nothing."""
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # no affinity API (not Linux)
-        cpus = os.cpu_count() or 1
-    return 1 if cpus >= 2 else 0
+    from pointworld.parallel import available_cpus
+
+    return 1 if available_cpus() >= 2 else 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
