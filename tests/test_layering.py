@@ -6,6 +6,8 @@
 - model never imports sim, annotate, plan or train (nor, through them, anything above; model/official's
   release evaluation does use eval.metrics, the one copy of the A.8 metrics);
 - data opening belongs in data/: data/ reaches no train/, eval/, plan/, viz/, sim/ or annotate/ module;
+- evaluation loads models and opens data through model/ and data/: eval/ reaches no train/ (nor plan/, viz/,
+  sim/, annotate/);
 - plan talks to a world model only through a dynamics callable: only the modules that build dynamics
   (dynamics, official_dynamics, runner.build_dynamics) and the CLI module import pointworld.model; the
   planner itself (mppi, costs, splines, executor, ...) never does, and nothing in plan/ reaches train/.
@@ -113,6 +115,7 @@ def test_folder_imports_only_lower_layers(folder, allowed):
         ("model", ("sim", "annotate", "plan", "train", "viz", "demo")),
         ("data", ("train", "eval", "plan", "viz", "sim", "annotate", "demo")),
         ("plan", ("train", "viz")),
+        ("eval", ("train", "plan", "viz", "sim", "annotate", "demo")),
     ],
 )
 def test_folder_never_reaches_upper_layers(folder, forbidden):

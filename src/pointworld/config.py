@@ -95,6 +95,16 @@ class LossConfig:
     """Motion-gate loss: a point-step counts as moving when its ground-truth displacement exceeds this, metres."""
 
 
+MODEL_NAMES: tuple[str, ...] = ("pointworld", "gbnd")
+"""The world models `pointworld train --model` builds (pointworld.model.registry)."""
+
+ROLLOUTS: tuple[str, ...] = ("chunked", "teacher_forcing", "self_feeding")
+"""Training rollouts of supplementary A.2 (pointworld.train.rollout)."""
+
+ENCODER_DIMS: dict[str, int] = {"none": 0, "efficientnet_lite0": 496, "dinov3": 4 * 1024}
+"""Feature width each 2D scene encoder adds per point (pointworld.model.encoders)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation and bookkeeping of `pointworld train` (defaults follow Tables 3 and 5 where they apply)."""

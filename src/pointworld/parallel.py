@@ -18,9 +18,10 @@ import math
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
-import torch
+if TYPE_CHECKING:  # torch is imported where used: the CLI's parser asks available_cpus() for defaults
+    import torch
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -41,6 +42,8 @@ def available_cpus() -> int:
 def default_threads(device: str | torch.device = "cpu") -> int:
     """Forwarding threads for `device`: the available CPUs (at most MAX_DEFAULT_THREADS) on CPU; 1 on an
     accelerator, whose kernels one thread already keeps busy."""
+    import torch
+
     if torch.device(device).type != "cpu":
         return 1
     return max(1, min(available_cpus(), MAX_DEFAULT_THREADS))
@@ -61,6 +64,8 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], threads: int) -> list[R
     threads = min(threads, len(items))
     if threads <= 1:
         return [fn(x) for x in items]
+    import torch
+
     intra, before = max(1, available_cpus() // threads), torch.get_num_threads()
     try:
         with ThreadPoolExecutor(threads, initializer=torch.set_num_threads, initargs=(intra,)) as pool:

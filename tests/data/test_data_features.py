@@ -68,7 +68,7 @@ def test_distances_precomputed_per_clip_give_the_same_features(rng):
 
 
 def test_a_window_of_a_clip_drops_its_precomputed_distances(rng):
-    from pointworld.train.rollout import window_batch
+    from pointworld.model.rollout import window_batch
 
     clips, _ = _batch(rng)
     packed = collate_clips([with_robot_distance(c) for c in clips])

@@ -15,7 +15,8 @@ from pointworld.data.collate import collate_clips
 from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
 from pointworld.eval.runner import evaluate_models, make_strategy
 from pointworld.model.baselines import ZeroMotion
-from pointworld.train.rollout import autoregressive_forward, sliding_window_rollout
+from pointworld.model.rollout import sliding_window_rollout
+from pointworld.train.rollout import autoregressive_forward
 from tests.conftest import random_flow_clip
 
 

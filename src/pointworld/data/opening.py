@@ -6,15 +6,31 @@ not in a command module of train/ or viz/).
 
 from __future__ import annotations
 
+import argparse
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pointworld.config import PreprocessConfig
-from pointworld.types import FlowClip
+
+if TYPE_CHECKING:  # the CLI imports this module to build its parser, before it needs torch
+    from pointworld.types import FlowClip
+
+
+def camera_count(value: str) -> int | str:
+    """argparse type of --num-cameras: a positive integer or 'random'."""
+    if value == "random":
+        return value
+    try:
+        count = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'random', got {value!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'random', got {value!r}")
+    return count
 
 
 def open_index(folder: str | os.PathLike):

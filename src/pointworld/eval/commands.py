@@ -13,13 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from pointworld.config import EvalConfig, PreprocessConfig, run_preprocess_config
+from pointworld.data.opening import camera_count
 from pointworld.reporting import emit
-from pointworld.train.commands import camera_count
+
+if TYPE_CHECKING:
+    import torch
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -126,6 +127,8 @@ def run_eval(args: argparse.Namespace) -> int:
         return run_release_eval(args)
     cfg = EvalConfig(move_threshold=args.move_threshold, gripper_follow_radius=args.gripper_radius,
                      batch_size=args.batch_size)
+    import torch
+
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     baselines = _baseline_names(args.baselines)
     if not args.checkpoint and not baselines:

@@ -28,7 +28,7 @@ from pointworld.eval.metrics import (
     sigma_metres,
     valid_point_steps,
 )
-from pointworld.train.rollout import model_horizon, sliding_window_rollout
+from pointworld.model.rollout import model_horizon, sliding_window_rollout
 from pointworld.types import FlowClip, PackedBatch
 
 REFERENCE = "zero_motion"  # the baseline whose l2_moved every other model is compared with, as a ratio

@@ -5,16 +5,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-import torch
-
-from pointworld.config import MODEL_PRESETS, model_preset
-from pointworld.model.encoders import ENCODER_DIMS
-from pointworld.model.pointworld import PointWorldModel, count_parameters
+from pointworld.config import ENCODER_DIMS, MODEL_PRESETS, model_preset
 from pointworld.reporting import emit
 
 
 def model_info(preset: str, encoder: str = "none") -> dict:
     """Parameter counts and stage layout of a preset (built on the meta device: no memory, no time)."""
+    import torch
+
+    from pointworld.model.pointworld import PointWorldModel, count_parameters
+
     cfg = model_preset(preset)
     if encoder not in ENCODER_DIMS:
         raise ValueError(f"encoder: expected one of {sorted(ENCODER_DIMS)}, got {encoder!r}")

@@ -25,10 +25,9 @@ import torch
 import torch.nn.functional as F
 
 from pointworld.atomic import atomic_write_bytes
+from pointworld.config import ENCODER_DIMS
 from pointworld.types import FlowClip, RGBDView
 
-# Per-point 2D feature width of each encoder (0 = no 2D features).
-ENCODER_DIMS: dict[str, int] = {"none": 0, "efficientnet_lite0": 496, "dinov3": 4 * 1024}
 DINOV3_LAYERS = (-4, -3, -2, -1)  # hidden states concatenated as DINOv3's multi-layer feature
 
 

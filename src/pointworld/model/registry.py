@@ -12,9 +12,7 @@ from typing import Any
 
 from torch import nn
 
-from pointworld.config import GBNDConfig, config_from_dict, model_preset
-
-MODEL_NAMES: tuple[str, ...] = ("pointworld", "gbnd")
+from pointworld.config import MODEL_NAMES, GBNDConfig, config_from_dict, model_preset
 
 
 def default_model_config(name: str, preset: str = "tiny", horizon: int = 10) -> Any:

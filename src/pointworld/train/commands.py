@@ -14,24 +14,9 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from pointworld.config import GBNDConfig, LossConfig, TrainConfig, run_preprocess_config
-from pointworld.data.opening import open_shards
-from pointworld.model.registry import MODEL_NAMES
+from pointworld.config import MODEL_NAMES, ROLLOUTS, GBNDConfig, LossConfig, TrainConfig, run_preprocess_config
+from pointworld.data.opening import camera_count, open_shards
 from pointworld.reporting import emit
-from pointworld.train.rollout import ROLLOUTS
-
-
-def camera_count(value: str) -> int | str:
-    """argparse type of --num-cameras: a positive integer or 'random'."""
-    if value == "random":
-        return value
-    try:
-        count = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer or 'random', got {value!r}") from None
-    if count < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer or 'random', got {value!r}")
-    return count
 
 
 def default_workers() -> int:
@@ -192,9 +177,11 @@ def _config(args: argparse.Namespace) -> TrainConfig:
 
 def _check_gpus_for(processes: int, device: str | None) -> None:
     """Each GPU process takes cuda:LOCAL_RANK, so a GPU run needs a GPU per process."""
+    if device == "cpu":
+        return
     import torch
 
-    if device == "cpu" or not (device == "cuda" or torch.cuda.is_available()):
+    if not (device == "cuda" or torch.cuda.is_available()):
         return
     gpus = torch.cuda.device_count()
     if processes > gpus:
@@ -203,9 +190,7 @@ def _check_gpus_for(processes: int, device: str | None) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from pointworld.train.distributed import init_distributed
     from pointworld.train.launch import launch_local, under_launcher
-    from pointworld.train.trainer import Trainer
 
     if args.processes < 1:
         raise ValueError(f"--processes: expected at least 1, got {args.processes}")
@@ -218,6 +203,9 @@ def run_train(args: argparse.Namespace) -> int:
                 raise FileNotFoundError(f"--data: no such folder {d}")
         _check_gpus_for(args.processes, args.device)
         return launch_local(args.argv, args.processes)
+    from pointworld.train.distributed import init_distributed
+    from pointworld.train.trainer import Trainer
+
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
     preprocess = run_preprocess_config(dataclasses.asdict(cfg))

@@ -1,4 +1,4 @@
-"""Rollout strategies of supplementary A.2: chunked prediction vs autoregressive and sliding windows.
+"""Training rollouts of supplementary A.2: chunked prediction vs autoregressive one-step models.
 
 Training (`rollout_forward`):
 - 'chunked': one forward pass predicts all H steps (the paper's choice);
@@ -6,54 +6,17 @@ Training (`rollout_forward`):
   positions of the previous step;
 - 'self_feeding': like teacher forcing for the first `warmup` optimiser steps, then each step starts from
   the model's own (detached) previous prediction.
-Inference (`sliding_window_rollout`): a model with horizon H_m is applied repeatedly, keeping the first W
-predicted steps of each call and restarting from the last kept prediction; the robot motion of a window
-shorter than H_m is padded by holding its last frame (the robot rests after the window). W = H_m and one
-call is chunked inference; a one-step model with W = 1 is autoregressive self-feeding.
+Inference over windows (sliding windows, used by evaluation) lives in pointworld.model.rollout.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 from torch import nn
 
+from pointworld.config import ROLLOUTS
+from pointworld.model.rollout import window_batch
 from pointworld.types import PackedBatch
-
-ROLLOUTS: tuple[str, ...] = ("chunked", "teacher_forcing", "self_feeding")
-
-
-def window_batch(batch: PackedBatch, start: int, scene_points: torch.Tensor, frames: int) -> PackedBatch:
-    """The sub-problem starting at frame `start` from `scene_points` (sum N, 3), `frames` robot frames long.
-
-    Robot frames past the end of the clip repeat its last frame. Ground truth (if any) is cut to the
-    window's H = frames - 1 steps where it exists; it is dropped when the window runs past the clip.
-    """
-    T = batch.num_frames
-    idx = torch.arange(start, start + frames, device=batch.robot_positions.device).clamp_max(T - 1)
-    sub = dataclasses.replace(
-        batch,
-        scene_points=scene_points,
-        robot_positions=batch.robot_positions[idx],
-        robot_normals=batch.robot_normals[idx],
-        robot_openness=batch.robot_openness[idx],
-        gripper_openness=batch.gripper_openness[:, idx],
-        future_positions=None,
-        visibility=None,
-        robot_distance=None,  # precomputed for the clip's own scene points and frames, not this window's
-    )
-    if batch.future_positions is not None and start + frames <= T:
-        sub.future_positions = batch.future_positions[start : start + frames - 1]
-        sub.visibility = batch.visibility[start : start + frames - 1]
-    return sub
-
-
-def model_horizon(model: nn.Module) -> int | None:
-    """The horizon a model was built for, when it records one (cfg.horizon), else None."""
-    inner = getattr(model, "module", model)  # DDP wraps the model
-    cfg = getattr(inner, "cfg", None)
-    return getattr(cfg, "horizon", None)
 
 
 def teacher_forced_windows(batch: PackedBatch) -> list[PackedBatch]:
@@ -97,22 +60,3 @@ def rollout_forward(
     raise ValueError(f"rollout: expected one of {ROLLOUTS}, got {mode!r}")
 
 
-def sliding_window_rollout(
-    model: nn.Module, batch: PackedBatch, window: int, model_steps: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Predict batch.horizon steps by repeated calls of a `model_steps`-step model, keeping `window` each.
-
-    Returns positions (H, sum N, 3) and log-variance (H, sum N).
-    """
-    if not 1 <= window <= model_steps:
-        raise ValueError(f"window: must lie in [1, {model_steps}] for a {model_steps}-step model, got {window}")
-    H = batch.horizon
-    current, start = batch.scene_points, 0
-    positions, log_vars = [], []
-    while start < H:
-        keep = min(window, H - start)
-        pos, log_var = model(window_batch(batch, start, current, model_steps + 1))
-        positions.append(pos[:keep])
-        log_vars.append(log_var[:keep])
-        current, start = pos[keep - 1], start + keep
-    return torch.cat(positions), torch.cat(log_vars)

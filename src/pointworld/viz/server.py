@@ -11,8 +11,10 @@ import ipaddress
 import sys
 import threading
 import time
+from typing import TYPE_CHECKING
 
-import viser
+if TYPE_CHECKING:  # imported where a server starts: the CLI builds its parser from this module's defaults
+    import viser
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
@@ -41,6 +43,8 @@ def start_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, label: str 
     if not is_loopback(host):
         print(f"pointworld view: WARNING: serving on {host}, not 127.0.0.1: anyone who can reach this machine "
               "can see (and drive) this view", file=sys.stderr, flush=True)  # fmt: skip
+    import viser
+
     try:
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     except OSError as exc:

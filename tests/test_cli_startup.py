@@ -1,0 +1,35 @@
+"""The `pointworld` command builds its parser without the heavy packages.
+
+Importing torch takes seconds on a small machine (3.6 s on 2 cores), so `pointworld --help`, a usage error or a
+refusal made before any work (`train --processes 0`) answers in well under a second only while every command
+module's `register` and its module-level imports stay free of torch, viser, scipy and MuJoCo.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+HEAVY = ("torch", "viser", "scipy", "mujoco", "cv2", "webdataset")
+
+
+def _modules_after(code: str) -> list[str]:
+    probe = f"import json, sys\n{code}\nprint(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_building_the_parser_imports_no_heavy_package():
+    assert _modules_after("from pointworld.cli import build_parser\nbuild_parser()") == []
+
+
+def test_the_probe_sees_a_heavy_import():
+    """The check itself: a module that imports torch at the top is seen."""
+    assert "torch" in _modules_after("import pointworld.types")
+
+
+def test_a_refusal_before_work_needs_no_torch():
+    code = ("from pointworld.cli import main\n"
+            "assert main(['train', '--processes', '0', '--data', '/nonexistent', '--out', '/tmp/x']) == 2")
+    assert _modules_after(code) == []
