@@ -52,3 +52,18 @@ def test_thread_map_raises_a_workers_error():
 def test_default_threads_uses_the_cpus_on_cpu_and_one_thread_elsewhere():
     assert default_threads("cpu") == max(1, min(available_cpus(), 8))
     assert default_threads("meta") == 1
+
+
+def test_thread_map_runs_work_under_the_callers_grad_and_autocast_modes():
+    def modes(_):
+        return torch.is_grad_enabled(), torch.is_inference_mode_enabled(), torch.is_autocast_enabled("cpu")
+
+    with torch.no_grad():
+        assert set(thread_map(modes, [0, 1, 2], 2)) == {(False, False, False)}
+    with torch.inference_mode():
+        assert set(thread_map(modes, [0, 1, 2], 2)) == {(False, True, False)}
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert set(thread_map(modes, [0, 1, 2], 2)) == {(True, False, True)}
+        dtypes = thread_map(lambda _: torch.get_autocast_dtype("cpu"), [0, 1], 2)
+        assert dtypes == [torch.bfloat16] * 2
+    assert set(thread_map(modes, [0, 1, 2], 2)) == {(True, False, False)}

@@ -9,11 +9,13 @@ outputs (a candidate's prediction does not depend on which thread forwards it).
 
 OpenMP thread counts are per calling thread, so each pool thread sets its own (torch.set_num_threads in the
 pool's initializer); the caller's count is restored afterwards all the same, for a torch built on a thread pool
-whose count is global.
+whose count is global. torch's grad mode, inference mode and autocast are per thread too: each call runs under
+the caller's, so `with torch.no_grad(), autocast(...)` around a thread_map covers the work it hands out.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -66,9 +68,28 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], threads: int) -> list[R
         return [fn(x) for x in items]
     import torch
 
+    in_callers_modes = _in_modes_of_caller(fn)
     intra, before = max(1, available_cpus() // threads), torch.get_num_threads()
     try:
         with ThreadPoolExecutor(threads, initializer=torch.set_num_threads, initargs=(intra,)) as pool:
-            return list(pool.map(fn, items))
+            return list(pool.map(in_callers_modes, items))
     finally:
         torch.set_num_threads(before)
+
+
+def _in_modes_of_caller(fn: Callable[[T], R]) -> Callable[[T], R]:
+    """fn, run under the calling thread's grad mode, inference mode and autocast (torch keeps them per thread,
+    and a pool thread starts with gradients on and no autocast)."""
+    import torch
+
+    inference, grad = torch.is_inference_mode_enabled(), torch.is_grad_enabled()
+    autocasts = [(d, torch.get_autocast_dtype(d)) for d in ("cpu", "cuda") if torch.is_autocast_enabled(d)]
+
+    def run(x: T) -> R:
+        with contextlib.ExitStack() as modes:
+            modes.enter_context(torch.inference_mode() if inference else torch.set_grad_enabled(grad))
+            for device_type, dtype in autocasts:
+                modes.enter_context(torch.autocast(device_type, dtype=dtype))
+            return fn(x)
+
+    return run

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import threading
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,11 +12,11 @@ import pytest
 import torch
 from torch import nn
 
-from pointworld.config import EvalConfig
+from pointworld.config import EvalConfig, GBNDConfig
 from pointworld.data.collate import collate_clips
 from pointworld.eval.metrics import MetricAccumulator, clip_metrics, movers, point_errors
 from pointworld.eval.runner import evaluate_models, make_strategy
-from pointworld.model.baselines import ZeroMotion
+from pointworld.model.baselines import GBND, ZeroMotion
 from pointworld.model.rollout import sliding_window_rollout
 from pointworld.train.rollout import autoregressive_forward
 from tests.conftest import random_flow_clip
@@ -204,3 +206,39 @@ def test_per_group_metrics_equal_a_direct_computation_on_each_group(rng):
     assert "l2_moved_vs_zero_motion" not in res["zero_motion"]["by_behaviour"]["drag"]
     assert res["zero_motion"]["by_behaviour"]["drag"]["l2_moved"] == pytest.approx(
         _direct_l2([clips[1], clips[2], clips[4]], zero, 0.01, "moved"), rel=1e-6)
+
+
+class _Recorder(nn.Module):
+    """Zero motion with random log-variances that notes the thread and grad mode of every forward."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple[int, bool]] = []
+
+    def forward(self, batch):
+        self.calls.append((threading.get_ident(), torch.is_grad_enabled()))
+        pos = batch.scene_points[None].expand(batch.horizon, -1, -1)
+        return pos, torch.sin(pos.sum(-1) * 100)  # σ varies, so the real clips' Spearman pairs mean something
+
+
+def test_forwarding_threads_change_nothing_but_where_the_forwards_run(rng):
+    """threads=3 forwards three chunks at once, without gradients, and gives the one-thread results exactly."""
+    clips = [random_flow_clip(rng, num_points=30 + 7 * k, horizon=10, domain=("real" if k % 3 == 0 else "sim"))
+             for k in range(7)]  # fmt: skip
+    for k, c in enumerate(clips):
+        c.future_positions[:, : 4 + k] += 0.03
+        c.metadata = {"category": ("rigid", "deformable")[k % 2], "behaviour": "push"}
+    torch.manual_seed(0)
+    gbnd = GBND(GBNDConfig(hidden=16, rounds=1))
+    results = {}
+    for threads in (1, 3):
+        recorder = _Recorder()
+        models = {"zero_motion": ZeroMotion(), "gbnd": gbnd, "recorder": recorder}
+        results[threads] = evaluate_models(models, iter(clips), EvalConfig(batch_size=2), threads=threads)
+        assert len(recorder.calls) == 4 and not any(grad for _, grad in recorder.calls)
+        on_caller = {t for t, _ in recorder.calls} == {threading.get_ident()}
+        assert on_caller == (threads == 1)
+    assert json.dumps(results[3], sort_keys=True) == json.dumps(results[1], sort_keys=True)
+    assert results[1]["recorder"]["sigma_error_real"]["clips"] == 3
+    with pytest.raises(ValueError, match="threads"):
+        evaluate_models({"zero_motion": ZeroMotion()}, iter(clips), EvalConfig(), threads=0)

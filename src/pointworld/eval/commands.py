@@ -45,6 +45,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
                    help="bf16 autocast of the learned models' forwards (a CPU needs AMX / AVX-512 BF16); auto = bf16 "
                         "where supported")
+    p.add_argument("--threads", type=int, default=None,
+                   help="chunks of --batch-size clips forwarded at once, one per thread, one torch thread each on a "
+                   "2-core CPU (default: the available CPUs, at most 8, on CPU; 1 on a GPU); the metrics do not "
+                   "change. 2 threads on 2 cores: 1.5x faster than one forward on torch's two intra-op threads")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_eval)
 
@@ -119,6 +123,8 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--gripper-radius: must be a positive distance in metres, got {args.gripper_radius}")
     if args.window is not None and args.window < 1:
         raise ValueError(f"--window: must be at least 1, got {args.window}")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads: expected at least 1, got {args.threads}")
     from pointworld.model.official.convert import is_converted_checkpoint
 
     if args.checkpoint and is_converted_checkpoint(args.checkpoint):  # a converted release checkpoint (issue 12)
@@ -158,6 +164,7 @@ def run_eval(args: argparse.Namespace) -> int:
     expert_filter = _expert_filter(args, cfg, device, preprocess)
 
     from pointworld.model.precision import autocast, resolve_precision
+    from pointworld.parallel import default_threads
 
     try:
         precision = resolve_precision(getattr(args, "precision", "fp32"), device)
@@ -165,7 +172,8 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--{exc}") from None
     with autocast(precision, device):  # the model's outputs (and so the metrics) stay float32
         results = evaluate_models(models, _clips(args, preprocess), cfg, device, max_clips=args.max_clips,
-                                  expert_filter=expert_filter, strategies=strategies)
+                                  expert_filter=expert_filter, strategies=strategies,
+                                  threads=args.threads or default_threads(device))
     if next(iter(results.values()))["num_clips"] == 0:
         raise ValueError(f"--data {args.data}: no evaluation clips (make some with `pointworld sim generate`)")
     out: dict[str, Any] = {"data": str(args.data), **info}

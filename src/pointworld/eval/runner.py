@@ -29,6 +29,7 @@ from pointworld.eval.metrics import (
     valid_point_steps,
 )
 from pointworld.model.rollout import model_horizon, sliding_window_rollout
+from pointworld.parallel import thread_map
 from pointworld.types import FlowClip, PackedBatch
 
 REFERENCE = "zero_motion"  # the baseline whose l2_moved every other model is compared with, as a ratio
@@ -64,6 +65,43 @@ def _sliding(model: nn.Module, batch: PackedBatch, window: int, model_steps: int
     return sliding_window_rollout(model, batch, window, model_steps)
 
 
+def _groups(chunks: Iterable[list[FlowClip]], size: int) -> Iterable[list[list[FlowClip]]]:
+    """Consecutive runs of `size` chunks (the last may be shorter): what the forwarding threads take at once."""
+    group: list[list[FlowClip]] = []
+    for chunk in chunks:
+        group.append(chunk)
+        if len(group) == size:
+            yield group
+            group = []
+    if group:
+        yield group
+
+
+def _chunk_outputs(models: dict[str, nn.Module], strategies: dict[str, Strategy], cfg: EvalConfig,
+                   device: torch.device | str, chunk: list[FlowClip]):  # fmt: skip
+    """Every model's predictions on one chunk of clips, split per clip, with the clips' valid and moved masks.
+
+    Returns ({name: (positions [(H, N_b, 3)] per clip, σ in metres [(H, N_b)] per real clip or None)}, valid,
+    moved). Pure per chunk, so forwarding threads run it on several chunks at once.
+    """
+    batch = collate_clips(chunk).to(device)
+    offsets = batch.scene_offsets.tolist()
+    spans = [slice(offsets[b], offsets[b + 1]) for b in range(len(chunk))]
+    real = any(c.domain == "real" for c in chunk)
+    outputs = {}
+    for name, model in models.items():
+        positions, log_var = strategies.get(name, chunked)(model, batch)
+        positions = positions.float().cpu().numpy()
+        sigma = None
+        if real and log_var is not None:  # σ only where the Spearman pairs of real clips need it
+            log_var = log_var.float().cpu().numpy()
+            sigma = [sigma_metres(log_var[:, s]) if c.domain == "real" else None for c, s in zip(chunk, spans)]
+        outputs[name] = ([positions[:, s] for s in spans], sigma)
+    valid = [valid_point_steps(c, cfg) for c in chunk]
+    moved = [movers(c.future_positions, c.scene.points, v, cfg.move_threshold) for c, v in zip(chunk, valid)]
+    return outputs, valid, moved
+
+
 def _batches(clips: Iterable[FlowClip], size: int, max_clips: int | None) -> Iterable[list[FlowClip]]:
     chunk: list[FlowClip] = []
     for n, clip in enumerate(clips):
@@ -88,6 +126,7 @@ def evaluate_models(
     max_clips: int | None = None,
     expert_filter: ExpertFilter | None = None,
     strategies: dict[str, Strategy] | None = None,
+    threads: int = 1,
 ) -> dict[str, dict[str, Any]]:
     """Evaluate every model on the same clips. Returns {name: summary}, each summary holding l2, l2_moved,
     l2_static, their *_per_step curves, num_clips, num_clips_moved, l2_moved_per_clip and, with an expert
@@ -98,9 +137,14 @@ def evaluate_models(
     predicted σ and actual error over their valid (visible, depth-valid) point-steps (metrics.SigmaErrorPairs).
     Each summary also holds 'by_category'
     and 'by_behaviour': {group: the same keys over that group's clips, with l2 and l2_moved ratios to
-    zero_motion on those clips} (eval.groups; clips without the metadata key fall in group 'unknown')."""
+    zero_motion on those clips} (eval.groups; clips without the metadata key fall in group 'unknown').
+
+    threads: chunks of `cfg.batch_size` clips forwarded at once, one per thread (pointworld.parallel); the
+    chunks and the order the metrics are gathered in do not change, so neither do the results."""
     if not models:
         raise ValueError("models: nothing to evaluate")
+    if threads < 1:
+        raise ValueError(f"threads: must be >= 1, got {threads}")
     strategies = strategies or {}
     plain = {name: MetricAccumulator() for name in models}
     filtered = {name: MetricAccumulator() for name in models} if expert_filter is not None else None
@@ -108,25 +152,20 @@ def evaluate_models(
     sigma_pairs = {name: SigmaErrorPairs() for name in models}
     for model in models.values():
         model.eval()
-    for chunk in _batches(clips, cfg.batch_size, max_clips):
-        for key in GROUP_KEYS:
-            groups[key].extend(clip_group(c.metadata, key) for c in chunk)
-        batch = collate_clips(chunk).to(device)
-        offsets = batch.scene_offsets.tolist()
-        valid = [valid_point_steps(c, cfg) for c in chunk]
-        moved = [movers(c.future_positions, c.scene.points, v, cfg.move_threshold) for c, v in zip(chunk, valid)]
-        trusted = [expert_filter.mask(c) for c in chunk] if expert_filter is not None else None
-        for name, model in models.items():
-            positions, log_var = strategies.get(name, chunked)(model, batch)
-            positions = positions.float().cpu().numpy()
-            for b, clip in enumerate(chunk):
-                errors = point_errors(positions[:, offsets[b] : offsets[b + 1]], clip.future_positions)
-                plain[name].add(clip_metrics(errors, valid[b], moved[b]), clip.clip_id)
-                if clip.domain == "real" and log_var is not None:
-                    sigma = sigma_metres(log_var[:, offsets[b] : offsets[b + 1]].float().cpu().numpy())
-                    sigma_pairs[name].add(sigma, errors, valid[b])
-                if filtered is not None:
-                    filtered[name].add(clip_metrics(errors, valid[b] & trusted[b], moved[b]), clip.clip_id)
+    forward = functools.partial(_chunk_outputs, models, strategies, cfg, device)
+    for chunks in _groups(_batches(clips, cfg.batch_size, max_clips), threads):
+        for chunk, (outputs, valid, moved) in zip(chunks, thread_map(forward, chunks, threads)):
+            for key in GROUP_KEYS:
+                groups[key].extend(clip_group(c.metadata, key) for c in chunk)
+            trusted = [expert_filter.mask(c) for c in chunk] if expert_filter is not None else None
+            for name, (positions, sigma) in outputs.items():
+                for b, clip in enumerate(chunk):
+                    errors = point_errors(positions[b], clip.future_positions)
+                    plain[name].add(clip_metrics(errors, valid[b], moved[b]), clip.clip_id)
+                    if sigma is not None and sigma[b] is not None:
+                        sigma_pairs[name].add(sigma[b], errors, valid[b])
+                    if filtered is not None:
+                        filtered[name].add(clip_metrics(errors, valid[b] & trusted[b], moved[b]), clip.clip_id)
     reference = REFERENCE if REFERENCE in models else None
     by_group = {key: grouped_summaries(plain, groups[key], reference) for key in GROUP_KEYS}
     out = {}
