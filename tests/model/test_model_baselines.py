@@ -11,7 +11,7 @@ from tests.conftest import random_flow_clip
 
 from pointworld.config import GBNDConfig, LossConfig
 from pointworld.data.collate import collate_clips
-from pointworld.model.baselines import GBND, GripperFollow, ZeroMotion
+from pointworld.model.baselines import GBND, GripperFollow, ZeroMotion, nearest_neighbours
 from pointworld.train.loss import pointworld_loss
 
 
@@ -79,3 +79,29 @@ def test_gbnd_rejects_wrong_horizon(rng):
     batch = collate_clips([random_flow_clip(rng, num_points=10, horizon=2)])
     with pytest.raises(ValueError, match="horizon"):
         GBND(GBNDConfig(horizon=3))(batch)
+
+
+def _brute_force_sets(query, ref, k, exclude_self):
+    d = np.linalg.norm(query[:, None].astype(np.float64) - ref[None].astype(np.float64), axis=-1)
+    if exclude_self:
+        np.fill_diagonal(d, np.inf)
+    return np.sort(d, 1)[:, :k]  # the k nearest distances (the sets may differ only between equal distances)
+
+
+@pytest.mark.parametrize("exclude_self", [False, True])
+def test_nearest_neighbours_are_the_k_nearest_on_cpu_kdtree(rng, exclude_self):
+    ref = rng.uniform(-0.2, 0.2, size=(300, 3)).astype(np.float32)
+    ref[10:20] = ref[0]  # duplicates: the point itself may tie with ten others at distance 0
+    query = ref if exclude_self else rng.uniform(-0.2, 0.2, size=(120, 3)).astype(np.float32)
+    got = nearest_neighbours(torch.from_numpy(query), torch.from_numpy(ref), 8, exclude_self).numpy()
+    assert got.shape == (len(query), 8) and got.dtype == np.int64
+    assert all(len(set(row)) == 8 for row in got)
+    if exclude_self:
+        assert not (got == np.arange(len(query))[:, None]).any()
+    dist = np.linalg.norm(query[:, None].astype(np.float64) - ref[got].astype(np.float64), axis=-1)
+    np.testing.assert_allclose(np.sort(dist, 1), _brute_force_sets(query, ref, 8, exclude_self), atol=1e-12)
+    # fewer usable reference points than k: all of them
+    few = nearest_neighbours(torch.from_numpy(query[:5]), torch.from_numpy(ref[:4]), 8, exclude_self=False)
+    assert few.shape == (5, 4) and (np.sort(few.numpy(), 1) == np.arange(4)).all()
+    one = torch.from_numpy(ref[:1])
+    assert nearest_neighbours(one, one, 8, exclude_self=True).shape == (1, 0)
