@@ -36,11 +36,27 @@ from pathlib import Path
 from matmul_unit import matmul_seconds
 
 
+def _fresh_run_folder(scratch: Path) -> Path:
+    """`scratch`, emptied. Under torchrun every process gets the same new folder OUT/run-<pid of torchrun's agent,
+    the processes' common parent>, and only rank 0 deletes (earlier launches' folders): no process deletes what
+    another one reads."""
+    if "TORCHELASTIC_RUN_ID" not in os.environ:
+        shutil.rmtree(scratch, ignore_errors=True)
+        return scratch
+    run = scratch / f"run-{os.getppid()}"
+    if int(os.environ.get("RANK", "0")) == 0:  # earlier launches' folders
+        for old in scratch.glob("run-*"):
+            if old != run:
+                shutil.rmtree(old, ignore_errors=True)
+    return run
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", required=True, help="training shard folders (the recipe: train_s1 train_s4)")
     ap.add_argument("--init-from", default=None, help="warm start (default: the shipped tiny checkpoint)")
-    ap.add_argument("--out", required=True, help="scratch run folder (deleted first)")
+    ap.add_argument("--out", required=True, help="scratch run folder (emptied first; under torchrun the run goes "
+                    "into OUT/run-<torchrun's pid>)")
     ap.add_argument("--steps", type=int, default=22)
     ap.add_argument("--skip", type=int, default=2, help="first steps not timed")
     ap.add_argument("--threads", type=int, default=1)
@@ -60,7 +76,7 @@ def main() -> None:
     from pointworld.cli import main as cli
 
     init = args.init_from or str(Path(pointworld.__file__).parent / "checkpoints" / "tiny")
-    shutil.rmtree(args.out, ignore_errors=True)
+    out = _fresh_run_folder(Path(args.out))
     cpu, wall = [], []
     step = trainer.Trainer._train_step
 
@@ -78,7 +94,7 @@ def main() -> None:
         argv = ["train", "--preset", "tiny", "--robot-follow-features", "--robot-follow-gate",
                 "--robot-follow-gate-inputs", "--gate-loss-weight", "1.0", "--motion-gate", "--motion-loss-weight",
                 "0.2", "--init-from", init, "--lr", "3e-4", "--warmup-steps", "20"]  # fmt: skip
-    argv += ["--out", args.out, "--steps", str(args.steps), "--data", *args.data, "--batch-size",
+    argv += ["--out", str(out), "--steps", str(args.steps), "--data", *args.data, "--batch-size",
              str(args.batch_size), "--checkpoint-every", "100000", "--log-every", "10", "--no-progress", "--json",
              *args.extra]  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()) as summary:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
 import traceback
 
@@ -62,7 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     args.command = _command_name(argv) or args.command
     args.argv = raw_argv  # the whole command line, for a handler that runs itself again (train --processes)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, where a reader that went away is handled, not at the interpreter's exit
+        return code
     except CorruptFileError as exc:
         # A damaged file: one line naming it (exit 1, as `data verify` reports corruption).
         return _report(args.command, f"corrupt file: {exc}", 1, debug)
@@ -77,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pointworld {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`pointworld ... --json | head`): stop quietly, as a shell tool does, with
+        # stdout pointed at /dev/null so the interpreter's final flush does not raise a second time.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
 
 
 def _report(command: str, problem: str, code: int, debug: bool) -> int:

@@ -1,4 +1,5 @@
-"""The `pointworld` command builds its parser without the heavy packages.
+"""The `pointworld` command: it builds its parser without the heavy packages, and a reader that goes away
+(`pointworld ... --json | head`) ends it quietly.
 
 Importing torch takes seconds on a small machine (3.6 s on 2 cores), so `pointworld --help`, a usage error or a
 refusal made before any work (`train --processes 0`) answers in well under a second only while every command
@@ -8,6 +9,8 @@ module's `register` and its module-level imports stay free of torch, viser, scip
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 
@@ -33,3 +36,15 @@ def test_a_refusal_before_work_needs_no_torch():
     code = ("from pointworld.cli import main\n"
             "assert main(['train', '--processes', '0', '--data', '/nonexistent', '--out', '/tmp/x']) == 2")
     assert _modules_after(code) == []
+
+
+def test_a_closed_pipe_ends_the_command_quietly():
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the command writes anything
+    try:
+        done = subprocess.run([sys.executable, "-m", "pointworld.cli", "model", "info", "--json"], stdout=write,
+                              stderr=subprocess.PIPE, text=True, timeout=120)  # fmt: skip
+    finally:
+        os.close(write)
+    assert done.returncode == 128 + signal.SIGPIPE, done.stderr
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr
