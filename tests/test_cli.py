@@ -14,6 +14,8 @@ import signal
 import subprocess
 import sys
 
+from tests.conftest import write_random_shards
+
 HEAVY = ("torch", "viser", "scipy", "mujoco", "cv2", "webdataset")
 
 
@@ -29,13 +31,23 @@ def test_building_the_parser_imports_no_heavy_package():
 
 def test_the_probe_sees_a_heavy_import():
     """The check itself: a module that imports torch at the top is seen."""
-    assert "torch" in _modules_after("import pointworld.types")
+    assert "torch" in _modules_after("import pointworld.model.sparse_conv")
 
 
 def test_a_refusal_before_work_needs_no_torch():
     code = ("from pointworld.cli import main\n"
             "assert main(['train', '--processes', '0', '--data', '/nonexistent', '--out', '/tmp/x']) == 2")
     assert _modules_after(code) == []
+
+
+def test_data_info_and_verify_need_no_torch(tmp_path):
+    """Reading a shard folder's manifest and checking its files is plain numpy (pointworld.types imports torch
+    only where a packed batch is built): 0.4 s instead of 4 s on 2 cores."""
+    write_random_shards(tmp_path / "shards", seed=0, count=3)
+    for command in ("info", "verify"):
+        code = (f"from pointworld.cli import main\n"
+                f"assert main(['data', {command!r}, {str(tmp_path / 'shards')!r}, '--json']) == 0")  # fmt: skip
+        assert _modules_after(code) == [], command
 
 
 def test_a_closed_pipe_ends_the_command_quietly():

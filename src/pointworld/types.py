@@ -18,10 +18,12 @@ Every constructor validates its fields and raises ValueError naming the field.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:  # imported where used: the data, sim and annotate commands run without torch
+    import torch
 
 Domain = Literal["sim", "real"]
 DOMAINS: tuple[str, ...] = ("sim", "real")
@@ -389,6 +391,8 @@ class FlowClip:
 
 def offsets_from_counts(counts: list[int] | torch.Tensor) -> torch.Tensor:
     """(B,) counts -> (B + 1,) int64 cumulative offsets starting at 0."""
+    import torch
+
     counts = torch.as_tensor(counts, dtype=torch.int64)
     return torch.cat([counts.new_zeros(1), counts.cumsum(0)])
 
@@ -396,6 +400,8 @@ def offsets_from_counts(counts: list[int] | torch.Tensor) -> torch.Tensor:
 def batch_index(offsets: torch.Tensor) -> torch.Tensor:
     """(B + 1,) offsets -> (offsets[-1],) int64 index of the clip each packed point belongs to."""
     counts = offsets[1:] - offsets[:-1]
+    import torch
+
     return torch.repeat_interleave(torch.arange(len(counts), device=offsets.device), counts)
 
 
@@ -451,6 +457,8 @@ class PackedBatch:
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> PackedBatch:
         """Copy every tensor to `device`."""
+        import torch
+
         moved = {}
         for name, value in self.__dict__.items():
             moved[name] = value.to(device, non_blocking=non_blocking) if torch.is_tensor(value) else value
