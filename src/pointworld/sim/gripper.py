@@ -11,7 +11,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from pointworld.geometry.se3 import matrix_to_quat, quat_multiply, quat_to_matrix
+from pointworld.geometry.se3 import matrix_to_quat, quat_multiply, quat_z_axis
 from pointworld.robots import assets
 from pointworld.sim.objects import yaw_quat
 from pointworld.sim.scene import SimScene
@@ -43,7 +43,7 @@ def yaw_for_closing_axis(direction: np.ndarray) -> float:
 
 def root_from_tcp(tcp: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """Root body position for a grasp-centre position `tcp` (3,) and orientation `quat` (wxyz)."""
-    return np.asarray(tcp, dtype=float) - assets.GRIPPER_TCP_OFFSET * quat_to_matrix(quat)[:, 2]
+    return np.asarray(tcp, dtype=float) - assets.GRIPPER_TCP_OFFSET * quat_z_axis(quat)
 
 
 def openness_to_ctrl(openness: float) -> float:
