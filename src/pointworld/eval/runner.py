@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import nn
@@ -31,6 +31,8 @@ from pointworld.eval.metrics import (
 from pointworld.model.rollout import model_horizon, sliding_window_rollout
 from pointworld.parallel import thread_map
 from pointworld.types import FlowClip, PackedBatch
+
+T = TypeVar("T")
 
 REFERENCE = "zero_motion"  # the baseline whose l2_moved every other model is compared with, as a ratio
 
@@ -65,16 +67,16 @@ def _sliding(model: nn.Module, batch: PackedBatch, window: int, model_steps: int
     return sliding_window_rollout(model, batch, window, model_steps)
 
 
-def _groups(chunks: Iterable[list[FlowClip]], size: int) -> Iterable[list[list[FlowClip]]]:
-    """Consecutive runs of `size` chunks (the last may be shorter): what the forwarding threads take at once."""
-    group: list[list[FlowClip]] = []
-    for chunk in chunks:
-        group.append(chunk)
-        if len(group) == size:
-            yield group
-            group = []
-    if group:
-        yield group
+def _runs(items: Iterable[T], size: int) -> Iterable[list[T]]:
+    """Consecutive runs of `size` items (the last may be shorter)."""
+    run: list[T] = []
+    for item in items:
+        run.append(item)
+        if len(run) == size:
+            yield run
+            run = []
+    if run:
+        yield run
 
 
 def _chunk_outputs(models: dict[str, nn.Module], strategies: dict[str, Strategy], cfg: EvalConfig,
@@ -102,19 +104,14 @@ def _chunk_outputs(models: dict[str, nn.Module], strategies: dict[str, Strategy]
     return outputs, valid, moved
 
 
-def _batches(clips: Iterable[FlowClip], size: int, max_clips: int | None) -> Iterable[list[FlowClip]]:
-    chunk: list[FlowClip] = []
+def _checked(clips: Iterable[FlowClip], max_clips: int | None) -> Iterable[FlowClip]:
+    """The first `max_clips` clips (all when None), each with the ground truth evaluation needs."""
     for n, clip in enumerate(clips):
         if max_clips is not None and n >= max_clips:
-            break
+            return
         if clip.future_positions is None:
             raise ValueError(f"clip {clip.clip_id}: evaluation needs ground-truth future positions")
-        chunk.append(clip)
-        if len(chunk) == size:
-            yield chunk
-            chunk = []
-    if chunk:
-        yield chunk
+        yield clip
 
 
 @torch.no_grad()
@@ -153,7 +150,8 @@ def evaluate_models(
     for model in models.values():
         model.eval()
     forward = functools.partial(_chunk_outputs, models, strategies, cfg, device)
-    for chunks in _groups(_batches(clips, cfg.batch_size, max_clips), threads):
+    # chunks of cfg.batch_size clips, `threads` chunks at a time (one per forwarding thread)
+    for chunks in _runs(_runs(_checked(clips, max_clips), cfg.batch_size), threads):
         for chunk, (outputs, valid, moved) in zip(chunks, thread_map(forward, chunks, threads)):
             for key in GROUP_KEYS:
                 groups[key].extend(clip_group(c.metadata, key) for c in chunk)
