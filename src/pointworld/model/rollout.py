@@ -42,13 +42,11 @@ def window_batch(batch: PackedBatch, start: int, scene_points: torch.Tensor, fra
     return sub
 
 
-
 def model_horizon(model: nn.Module) -> int | None:
     """The horizon a model was built for, when it records one (cfg.horizon), else None."""
     inner = getattr(model, "module", model)  # DDP wraps the model
     cfg = getattr(inner, "cfg", None)
     return getattr(cfg, "horizon", None)
-
 
 
 def sliding_window_rollout(

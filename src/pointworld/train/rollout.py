@@ -58,5 +58,3 @@ def rollout_forward(
     if mode == "self_feeding":
         return autoregressive_forward(model, batch, teacher_forcing=step < warmup)
     raise ValueError(f"rollout: expected one of {ROLLOUTS}, got {mode!r}")
-
-
