@@ -47,7 +47,7 @@ def root_from_tcp(tcp: np.ndarray, quat: np.ndarray) -> np.ndarray:
 
 
 def openness_to_ctrl(openness: float) -> float:
-    return float(assets.FINGER_CLOSED * (1.0 - np.clip(openness, 0.0, 1.0)))
+    return assets.FINGER_CLOSED * (1.0 - min(max(float(openness), 0.0), 1.0))  # scalar maths: every physics step
 
 
 def place_gripper(scene: SimScene, tcp: np.ndarray, quat: np.ndarray, openness: float) -> None:

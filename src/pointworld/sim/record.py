@@ -73,8 +73,10 @@ class _ContactMonitor:
     def __init__(self, scene: SimScene):
         m = scene.model
         self.model = m
-        self.is_gripper = np.zeros(m.nbody, dtype=bool)
-        self.is_gripper[scene.gripper_bodies] = True
+        is_gripper = np.zeros(m.nbody, dtype=bool)
+        is_gripper[scene.gripper_bodies] = True
+        # per geom, with one more entry (False) that a flex side's geom index -1 picks: one lookup per step
+        self.geom_is_gripper = np.append(is_gripper[m.geom_bodyid], False)
         self.is_palm = np.zeros(m.nbody, dtype=bool)
         self.is_palm[scene.palm_bodies] = True
         self.palm = False
@@ -89,14 +91,13 @@ class _ContactMonitor:
         con = d.contact
         self.max_penetration = max(self.max_penetration, float(-con.dist[:n].min()))
         geom = con.geom[:n]  # (n, 2); -1 where the side is a flex
-        body = np.where(geom >= 0, self.model.geom_bodyid[np.maximum(geom, 0)], -1)
-        grip = np.where(body >= 0, self.is_gripper[np.maximum(body, 0)], False)
-        mixed = np.nonzero(grip[:, 0] != grip[:, 1])[0]
+        grip = self.geom_is_gripper[geom]  # (n, 2); a flex side is never the gripper
+        mixed = np.flatnonzero(grip[:, 0] != grip[:, 1])
         for i in mixed:
             mujoco.mj_contactForce(self.model, d, int(i), self._force)
             if abs(self._force[0]) <= 1e-6:
                 continue  # within the margin but not pushing: no impulse
-            b = body[i, 0] if grip[i, 0] else body[i, 1]
+            b = self.model.geom_bodyid[geom[i, 0] if grip[i, 0] else geom[i, 1]]
             if self.is_palm[b]:
                 self.palm = True
             else:
