@@ -1,4 +1,4 @@
-"""Independent model forwards on several CPU threads at once (the planner's candidate batches).
+"""Independent model forwards on several CPU threads at once (planning's candidate batches, eval's clip chunks).
 
 torch operators release the GIL, so Python threads that each forward their own batch of candidates run on
 separate cores. On a CPU this beats giving one forward all the cores through torch's intra-op threads, because

@@ -48,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None,
                    help="chunks of --batch-size clips forwarded at once, one per thread, one torch thread each on a "
                    "2-core CPU (default: the available CPUs, at most 8, on CPU; 1 on a GPU); the metrics do not "
-                   "change. 2 threads on 2 cores: 1.5x faster than one forward on torch's two intra-op threads")
+                   "change. 2 threads on 2 cores: the shipped model's forwards 1.5x faster than one forward on "
+                   "torch's two intra-op threads, a whole eval 1.07-1.26x")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_eval)
 
