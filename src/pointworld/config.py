@@ -104,6 +104,9 @@ ROLLOUTS: tuple[str, ...] = ("chunked", "teacher_forcing", "self_feeding")
 ENCODER_DIMS: dict[str, int] = {"none": 0, "efficientnet_lite0": 496, "dinov3": 4 * 1024}
 """Feature width each 2D scene encoder adds per point (pointworld.model.encoders)."""
 
+DISTANCE_CACHE_MB = 2048
+"""`pointworld train`'s default disk budget of a run's robot-distance cache (the recipe's 320 clips take ~100 MiB)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -139,6 +142,10 @@ class TrainConfig:
     """'fp32', or 'bf16' autocast on any device (a CPU needs AMX or AVX-512 BF16); with 'fp32' GPUs follow `amp`."""
     num_workers: int = 0
     """DataLoader worker processes per training process."""
+    distance_cache_mb: int = 0
+    """Disk budget (MiB) of the run's robot-distance cache (<out>/cache/robot_distance,
+    pointworld.data.distance_cache); 0: no cache, the distances are computed at every visit of a clip.
+    `pointworld train` defaults to DISTANCE_CACHE_MB."""
     log_every: int = 10
     """Steps between CSV/TensorBoard rows."""
     checkpoint_every: int = 100

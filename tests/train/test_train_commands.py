@@ -32,6 +32,7 @@ def test_train_then_eval_cli(shard_dir, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["steps"] == 3 and np.isfinite(summary["final_loss"])
     assert (run / "model.safetensors").is_file() and (run / "log.csv").is_file()
+    assert not (run / "cache").exists()  # GBND reads no robot distances
     assert summary["eval"]["num_clips"] == 4
     _check_tensorboard(run, steps=[1, 2, 3])
 
@@ -171,6 +172,8 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     capped = next(iter(open_shards(str(shard_dir), train=False, seed=0, num_cameras=None, preprocess=pre)))
     full = next(iter(open_shards(str(shard_dir), train=False, seed=0, num_cameras=None)))
     assert len(capped.scene.points) == 20 < len(full.scene.points)
+    # The clips' robot distances went through the run's cache: one entry per clip (4 clips, each seen).
+    assert len(list((run / "cache" / "robot_distance").glob("*.npy"))) == 4
 
     assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
@@ -210,7 +213,7 @@ def test_run_preprocess_config_defaults_to_table_1():
 @pytest.mark.parametrize("argv", [["--lr", "0"], ["--grad-clip", "-1"], ["--weight-decay", "-0.1"],
                                   ["--warmup-steps", "-1"], ["--voxel-size", "0"], ["--max-scene-points", "0"],
                                   ["--displacement-scale", "-1"], ["--robot-token-cell", "-0.01"],
-                                  ["--robot-token-cell", "0.02"]])
+                                  ["--robot-token-cell", "0.02"], ["--distance-cache-mb", "-1"]])
 def test_train_cli_names_the_bad_flag(shard_dir, tmp_path, capsys, argv):
     code = main(["train", "--model", "gbnd", "--data", str(shard_dir), "--out", str(tmp_path / "r"), *argv])
     assert code == 2

@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,6 +28,9 @@ from pointworld.config import PreprocessConfig
 from pointworld.data.shards import decode_record, load_manifest, read_fields, scan_shard
 from pointworld.errors import CorruptFileError
 from pointworld.types import RawClip
+
+if TYPE_CHECKING:
+    from pointworld.data.distance_cache import DistanceCache
 
 # Leading words of the seed sequences, so shuffle and per-sample generators never coincide.
 _SHUFFLE_STREAM = 0x5348_5546
@@ -154,6 +157,8 @@ class ShardDataset(torch.utils.data.IterableDataset):
     that many samples (use DataLoader(batch_size=None, collate_fn=collate_clips)). rank/world_size:
     both explicit, or neither (then torch.distributed's, or 0/1 when it is not initialised).
     Build the DataLoader iterator after set_epoch / load_state_dict, with persistent_workers=False.
+    distance_cache: the "flow" transform also gives each FlowClip its Table-2 robot distances, through this
+    cache (pointworld.data.distance_cache); a callable transform takes its own.
     """
 
     def __init__(
@@ -170,6 +175,7 @@ class ShardDataset(torch.utils.data.IterableDataset):
         drop_last: bool = False,
         rank: int | None = None,
         world_size: int | None = None,
+        distance_cache: DistanceCache | None = None,
     ) -> None:
         super().__init__()
         if transform is not None and transform != "flow" and not callable(transform):
@@ -191,6 +197,7 @@ class ShardDataset(torch.utils.data.IterableDataset):
         self.batch_size = batch_size
         self.drop_last = drop_last
         self.rank, self.world_size = _resolve_rank(rank, world_size)
+        self.distance_cache = distance_cache
         self.epoch = 0
         self.samples_consumed = 0
 
@@ -266,5 +273,5 @@ class ShardDataset(torch.utils.data.IterableDataset):
         if self.transform == "flow":
             from pointworld.data.pipeline import build_flow_clip  # lazy: preprocessing pulls in geometry
 
-            return build_flow_clip(raw, self.cfg, rng, self.camera_names)
+            return build_flow_clip(raw, self.cfg, rng, self.camera_names, distance_cache=self.distance_cache)
         return self.transform(raw, rng)

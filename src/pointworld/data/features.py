@@ -83,7 +83,10 @@ def scene_features(batch: PackedBatch) -> torch.Tensor:
 def with_robot_distance(clip: FlowClip) -> FlowClip:
     """The clip with its Table-2 distances d_t precomputed (FlowClip.robot_distance), the same values
     scene_features would compute. A training DataLoader worker runs it (pointworld.train.data.ClipStream), so
-    the kd-tree queries, ~10 % of a training step, overlap the model's forward and backward."""
+    the kd-tree queries, ~10 % of a training step, overlap the model's forward and backward. A clip that has
+    them already (build_flow_clip's distance cache) is returned as it is."""
+    if clip.robot_distance is not None:
+        return clip
     distance = nearest_robot_distance(clip.scene.points, clip.robot.positions)  # (T, N) float32
     return dataclasses.replace(clip, robot_distance=distance)
 

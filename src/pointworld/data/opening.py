@@ -17,6 +17,7 @@ import numpy as np
 from pointworld.config import PreprocessConfig
 
 if TYPE_CHECKING:  # the CLI imports this module to build its parser, before it needs torch
+    from pointworld.data.distance_cache import DistanceCache
     from pointworld.types import FlowClip
 
 
@@ -49,19 +50,20 @@ def open_index(folder: str | os.PathLike):
 
 
 def open_shards(folder: str, *, train: bool, seed: int, num_cameras: int | str | None, augment: bool = True,
-                preprocess: PreprocessConfig | None = None):
+                preprocess: PreprocessConfig | None = None, distance_cache: DistanceCache | None = None):
     """A ShardDataset over `folder`: shuffled + augmented for training, fixed order and no augmentation else.
 
-    preprocess: the run's preprocessing (run_preprocess_config); default Table 1.
+    preprocess: the run's preprocessing (run_preprocess_config); default Table 1. distance_cache: give the clips their
+    Table-2 robot distances through it (build_flow_clip).
     """
     from pointworld.data.dataset import ShardDataset
 
     if not Path(folder).is_dir():
         raise FileNotFoundError(f"--data: no such folder {folder}")
     cfg = preprocess if preprocess is not None else PreprocessConfig()
-    transform = "flow" if num_cameras is None else CameraCountTransform(cfg, num_cameras)
+    transform = "flow" if num_cameras is None else CameraCountTransform(cfg, num_cameras, distance_cache=distance_cache)
     return ShardDataset(folder, cfg, transform=transform, augment=train and augment, shuffle=train, seed=seed,
-                        drop_last=train)
+                        drop_last=train, distance_cache=distance_cache)
 
 
 class CameraCountTransform:
@@ -72,10 +74,12 @@ class CameraCountTransform:
     views, so every model is evaluated on the same views. Pickle-able, for DataLoader workers.
     """
 
-    def __init__(self, cfg: Any, count: int | str, max_random: int = 3) -> None:
+    def __init__(self, cfg: Any, count: int | str, max_random: int = 3,
+                 distance_cache: DistanceCache | None = None) -> None:
         if count != "random" and (not isinstance(count, int) or count < 1):
             raise ValueError(f"num_cameras: expected a positive integer or 'random', got {count!r}")
         self.cfg, self.count, self.max_random = cfg, count, max_random
+        self.distance_cache = distance_cache  # as build_flow_clip's
 
     def camera_names(self, names: Sequence[str], rng: np.random.Generator | None) -> list[str]:
         V = len(names)
@@ -92,4 +96,4 @@ class CameraCountTransform:
         from pointworld.data.pipeline import build_flow_clip
 
         names = self.camera_names([c.name for c in raw.cameras], rng)
-        return build_flow_clip(raw, self.cfg, rng, names)
+        return build_flow_clip(raw, self.cfg, rng, names, distance_cache=self.distance_cache)

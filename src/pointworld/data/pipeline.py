@@ -21,6 +21,8 @@ gives the same bytes. The supervision mask is visibility[1:] & depth_valid.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pointworld.config import PreprocessConfig
@@ -30,6 +32,9 @@ from pointworld.geometry.bounds import within_bounds_over_clip
 from pointworld.geometry.crop import cap_indices, crop_spheres
 from pointworld.geometry.voxel import voxel_sample_indices
 from pointworld.types import FlowClip, RawClip, RobotFlows, SceneState
+
+if TYPE_CHECKING:  # the cache's kd-trees load scipy; only a caller that passes one needs it
+    from pointworld.data.distance_cache import DistanceCache
 
 _POSITIVE = ("workspace_half_extent", "voxel_size", "max_scene_points", "max_robot_points")
 _NON_NEGATIVE = ("crop_max_spheres", "crop_buffer", "yaw_range", "color_translate_ratio", "color_jitter_std")
@@ -72,14 +77,16 @@ def build_flow_clip(
     rng: np.random.Generator | None,
     camera_names: list[str] | None = None,
     robot_flows: RobotFlows | None = None,
+    distance_cache: DistanceCache | None = None,
 ) -> FlowClip:
     """Turn a stored clip into a model sample (Table 1).
 
     raw: the stored clip; cfg: preprocessing settings; rng: None for deterministic evaluation (no
     augmentation), a generator for training; camera_names: fuse exactly these views; robot_flows:
     (T, R, 3) flows in the cameras' world frame to use instead of running forward kinematics on
-    raw.robot. Returns a FlowClip whose metadata["preprocess"] records the cameras, the centre and
-    the sampled augmentation.
+    raw.robot; distance_cache: also give the clip its Table-2 robot distances (FlowClip.robot_distance),
+    read from or added to this cache (pointworld.data.distance_cache) where every robot point is kept. Returns
+    a FlowClip whose metadata["preprocess"] records the cameras, the centre and the sampled augmentation.
     """
     check_preprocess_config(cfg)
     cameras = choose_cameras(raw.cameras, cfg.num_cameras, rng, camera_names)
@@ -99,10 +106,10 @@ def build_flow_clip(
     first = fused.flows[0, index].astype(np.float64)  # (N, 3) world positions at t = 0
     centre = np.concatenate([first, robot.positions[0].astype(np.float64)]).mean(axis=0)  # (3,)
 
-    index = index[voxel_sample_indices(first - centre, cfg.voxel_size)]
+    voxel_index = index[voxel_sample_indices(first - centre, cfg.voxel_size)]  # (N_voxel,) into the fused cloud
     robot_path = (robot.positions.astype(np.float64) - centre).reshape(-1, 3)  # (T * R, 3) all steps
     keep, _, _ = crop_spheres(
-        fused.flows[0, index] - centre,
+        fused.flows[0, voxel_index] - centre,
         robot_path,
         cfg.max_scene_points,
         max_spheres=cfg.crop_max_spheres,
@@ -110,8 +117,9 @@ def build_flow_clip(
         buffer=cfg.crop_buffer,
         rng=rng,
     )
-    index = index[keep]
-    index = index[cap_indices(len(index), cfg.max_scene_points, rng)]
+    picked = np.flatnonzero(keep)
+    picked = picked[cap_indices(len(picked), cfg.max_scene_points, rng)]  # (N,) into voxel_index
+    index = voxel_index[picked]
     robot_index = cap_indices(robot.num_points, cfg.max_robot_points, rng)
 
     scene = fused.take(index)
@@ -121,8 +129,10 @@ def build_flow_clip(
     robot_pos = (robot.positions[:, robot_index].astype(np.float64) - centre).astype(np.float32)  # (T, R, 3)
     robot_normals = robot.normals[:, robot_index]
     augmentation = None
+    scale = 1.0
     if rng is not None:
         geo = sample_geometric(rng, cfg)
+        scale = geo.scale
         flows, normals = geo.apply_points(flows), geo.apply_normals(normals)
         robot_pos, robot_normals = geo.apply_points(robot_pos), geo.apply_normals(robot_normals)
         colors = augment_colors(colors, rng, cfg)
@@ -155,4 +165,19 @@ def build_flow_clip(
         views=tuple(resize_view(c.view, width, height) for c in cameras),
         clip_id=raw.clip_id,
         metadata=metadata,
+        robot_distance=_robot_distance(distance_cache, fused.flows[0, voxel_index], robot, robot_index, picked, scale),
     )
+
+
+def _robot_distance(cache: DistanceCache | None, voxel_points: np.ndarray, robot: RobotFlows,
+                    robot_index: np.ndarray, picked: np.ndarray, scale: float) -> np.ndarray | None:  # fmt: skip
+    """(T, N) float32 Table-2 distances of the picked scene points, or None without a cache or when the robot
+    points were subsampled (their distances would differ on every visit).
+
+    voxel_points (N_voxel, 3) and robot.positions (T, R, 3) are world positions: the clip's centring and
+    augmentation A = F · s · Rz leave distances unchanged up to the factor s, so the cached values of the
+    voxel-sampled cloud serve every crop and augmentation of it."""
+    if cache is None or len(robot_index) != robot.num_points:
+        return None
+    distances = cache.distances(voxel_points, robot.positions)  # (T, N_voxel) float64
+    return (distances[:, picked] * scale).astype(np.float32)

@@ -26,15 +26,16 @@ def robot_kdtree(points: np.ndarray) -> cKDTree:
     return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
-def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray) -> np.ndarray:
-    """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) float32 distances (one kd-tree per step)."""
+def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) distances (one kd-tree per step, in float64), returned
+    as `dtype` (float32 by default)."""
     scene_points = np.asarray(scene_points, dtype=np.float64)
     robot_positions = np.asarray(robot_positions, dtype=np.float64)
     if scene_points.ndim != 2 or scene_points.shape[1] != 3:
         raise ValueError(f"scene_points: expected shape (N, 3), got {scene_points.shape}")
     if robot_positions.ndim != 3 or robot_positions.shape[2] != 3 or robot_positions.shape[1] == 0:
         raise ValueError(f"robot_positions: expected shape (T, R>0, 3), got {robot_positions.shape}")
-    out = np.empty((robot_positions.shape[0], len(scene_points)), dtype=np.float32)
+    out = np.empty((robot_positions.shape[0], len(scene_points)), dtype=dtype)
     for t, robot in enumerate(robot_positions):
         out[t] = robot_kdtree(robot).query(scene_points, k=1)[0]
     return out

@@ -14,7 +14,15 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from pointworld.config import MODEL_NAMES, ROLLOUTS, GBNDConfig, LossConfig, TrainConfig, run_preprocess_config
+from pointworld.config import (
+    DISTANCE_CACHE_MB,
+    MODEL_NAMES,
+    ROLLOUTS,
+    GBNDConfig,
+    LossConfig,
+    TrainConfig,
+    run_preprocess_config,
+)
 from pointworld.data.opening import camera_count, open_shards
 from pointworld.reporting import emit
 
@@ -50,6 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=default_workers(),
                    help="DataLoader workers per process (default: 1 where the process may use 2+ CPUs, else 0; 0 "
                         "reads clips in the training process)")  # fmt: skip
+    p.add_argument("--distance-cache-mb", type=int, default=DISTANCE_CACHE_MB, metavar="MB",
+                   help="disk budget of the run's robot-distance cache, <out>/cache/robot_distance (default "
+                        f"{DISTANCE_CACHE_MB}; 0: none): each clip's Table-2 kd-tree distances are computed on its "
+                        "first visit and read back on later ones, whatever the augmentation")  # fmt: skip
     p.add_argument("--processes", type=int, default=1,
                    help="train as this many local DDP processes (torchrun --standalone, one torch thread each "
                         "on CPU): the same run to float rounding, and how one training uses several CPU cores; "
@@ -122,6 +134,16 @@ def _precision(args: argparse.Namespace) -> str:
         raise ValueError(f"--{exc}") from None
 
 
+def _distance_cache(cfg: TrainConfig, out: str):
+    """The run's robot-distance cache (<out>/cache/robot_distance), or None: off, or a model that reads no
+    distances (GBND)."""
+    if cfg.distance_cache_mb == 0 or cfg.model != "pointworld":
+        return None
+    from pointworld.data.distance_cache import DistanceCache
+
+    return DistanceCache(Path(out) / "cache" / "robot_distance", max_bytes=cfg.distance_cache_mb << 20)
+
+
 def _config(args: argparse.Namespace) -> TrainConfig:
     for name in ("steps", "batch_size", "log_every", "checkpoint_every", "keep_checkpoints"):
         if getattr(args, name) < 1:
@@ -158,6 +180,9 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         raise ValueError("--robot-follow-mixture: mixes by the follow gate, so it needs --robot-follow-gate")
     if args.robot_follow_gate_inputs and not args.robot_follow_gate:
         raise ValueError("--robot-follow-gate-inputs: feeds the gate, so it needs --robot-follow-gate")
+    if args.distance_cache_mb < 0:
+        raise ValueError(f"--distance-cache-mb: expected a size in MiB >= 0 (0: no cache), "
+                         f"got {args.distance_cache_mb}")
     if args.domain_weights is not None and len(args.domain_weights) != len(args.data):
         raise ValueError(f"--domain-weights: need one weight per --data folder ({len(args.data)})")
     return TrainConfig(
@@ -165,7 +190,8 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, warmup_steps=args.warmup_steps,
         domain_weights=tuple(args.domain_weights or ()), seed=args.seed, amp=not args.no_amp,
         precision=_precision(args),
-        num_workers=args.workers, log_every=args.log_every, checkpoint_every=args.checkpoint_every,
+        num_workers=args.workers, distance_cache_mb=args.distance_cache_mb, log_every=args.log_every,
+        checkpoint_every=args.checkpoint_every,
         keep_checkpoints=args.keep_checkpoints, eval_every=args.eval_every, eval_max_clips=args.eval_max_clips,
         rollout=args.rollout, self_feeding_warmup=args.self_feeding_warmup,
         displacement_scale=args.displacement_scale, voxel_size=args.voxel_size,
@@ -209,9 +235,10 @@ def run_train(args: argparse.Namespace) -> int:
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
     preprocess = run_preprocess_config(dataclasses.asdict(cfg))
+    cache = _distance_cache(cfg, args.out)
     sources = [
         open_shards(d, train=True, seed=cfg.seed + i, num_cameras=args.num_cameras, augment=not args.no_augment,
-                    preprocess=preprocess)
+                    preprocess=preprocess, distance_cache=cache)
         for i, d in enumerate(args.data)
     ]
     for d, source in zip(args.data, sources):

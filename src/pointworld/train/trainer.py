@@ -61,7 +61,7 @@ from pointworld.types import FlowClip
 # TrainConfig fields that may change between a run and its resumption (bookkeeping, not optimisation).
 RESUMABLE_CHANGES = frozenset(
     {"steps", "log_every", "checkpoint_every", "keep_checkpoints", "eval_every", "eval_max_clips", "num_workers",
-     "normalization_clips", "precision"}
+     "normalization_clips", "precision", "distance_cache_mb"}
 )
 LOG_COLUMNS = ("step", "loss", "huber", "log_var", "sim_log_var", "supervised", "lr", "grad_norm", "clips_per_s",
                "elapsed_s", "gate", "motion")

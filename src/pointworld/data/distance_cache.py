@@ -1,0 +1,110 @@
+"""Table-2 robot distances of training clips, kept on disk from one epoch to the next.
+
+A training run sees each clip many times (the shipped recipe: 6000 steps of 2 clips over 320 clips), each time
+with a new augmentation. The distances d_t = min_j || x0_i - r_{t,j} || do not change under the augmentation's
+similarity map A = F · s · Rz (they scale by s), nor under the centring, so they are computed once per clip, in
+world coordinates, on the clip's voxel-sampled scene points (before the random crop and caps), and read back on
+every later visit (`pointworld.data.pipeline.build_flow_clip`). On the 2-core CPU box the kd-tree queries were
+half of a data worker's time per clip, and under two DDP processes the workers share the trainers' cores.
+
+Entries are content-addressed: the file name is a digest of the exact bytes of the scene and robot positions
+they were computed from, so a changed clip, camera choice, voxel size or robot sampling is a new entry, never a
+stale one. Files are written atomically; one that does not read back as a finite (T, N) float64 array of the
+expected shape is recomputed and replaced. Several processes (DataLoader workers, DDP ranks) may share a folder:
+two that compute the same entry write the same bytes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from pointworld.atomic import atomic_write_bytes
+from pointworld.config import DISTANCE_CACHE_MB
+from pointworld.geometry.neighbors import nearest_robot_distance
+
+_VERSION = b"pointworld-robot-distance-v1"
+
+
+class DistanceCache:
+    """Robot distances by content, in `folder` (created on first write), up to about `max_bytes` on disk.
+
+    The budget is counted per process (the files found when it first writes, plus its own writes), so processes
+    sharing a folder may together pass it by what each adds; past it, distances are computed and not stored. A
+    write that fails (full or read-only disk) is reported once on stderr and the cache stops storing.
+    """
+
+    def __init__(self, folder: str | os.PathLike, max_bytes: int = DISTANCE_CACHE_MB << 20) -> None:
+        if max_bytes < 0:
+            raise ValueError(f"max_bytes: expected >= 0, got {max_bytes}")
+        self.folder = Path(folder)
+        self.max_bytes = int(max_bytes)
+        self._used: int | None = None  # bytes on disk as this process counts them; None until the first write
+        self.hits = 0
+        self.misses = 0
+
+    def distances(self, scene_points: np.ndarray, robot_positions: np.ndarray) -> np.ndarray:
+        """scene_points (N, 3), robot_positions (T, R, 3), world coordinates -> (T, N) float64 distances."""
+        scene = np.ascontiguousarray(scene_points)
+        robot = np.ascontiguousarray(robot_positions)
+        path = self.folder / f"{_digest(scene, robot)}.npy"
+        shape = (robot.shape[0], scene.shape[0])
+        cached = _read(path, shape)
+        if cached is not None:
+            self.hits += 1
+            return cached
+        self.misses += 1
+        out = nearest_robot_distance(scene, robot, dtype=np.float64)  # (T, N)
+        self._store(path, out)
+        return out
+
+    def _store(self, path: Path, distances: np.ndarray) -> None:
+        buffer = io.BytesIO()
+        np.save(buffer, distances, allow_pickle=False)
+        data = buffer.getvalue()
+        if self._used is None:
+            self._used = _folder_bytes(self.folder)
+        if self._used + len(data) > self.max_bytes:
+            return
+        try:
+            atomic_write_bytes(path, data)
+        except OSError as e:  # a full or read-only disk costs the cache, never the training
+            print(f"warning: robot-distance cache {self.folder}: cannot write ({e}); going on without storing",
+                  file=sys.stderr)
+            self.max_bytes = 0
+            return
+        self._used += len(data)
+
+
+def _digest(scene: np.ndarray, robot: np.ndarray) -> str:
+    h = hashlib.blake2b(_VERSION, digest_size=20)
+    for a in (scene, robot):
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _read(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The entry at path if it is whole and of the expected shape, else None (missing or damaged)."""
+    try:
+        out = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):  # missing, or damaged (then recomputed and replaced)
+        return None
+    if out.shape != shape or out.dtype != np.float64 or not np.isfinite(out).all():
+        return None
+    return out
+
+
+def _folder_bytes(folder: Path) -> int:
+    total = 0
+    with contextlib.suppress(OSError):  # missing (nothing written yet) or unreadable: the write will tell
+        for entry in os.scandir(folder):
+            if entry.is_file():
+                total += entry.stat().st_size
+    return total
