@@ -165,19 +165,20 @@ def build_flow_clip(
         views=tuple(resize_view(c.view, width, height) for c in cameras),
         clip_id=raw.clip_id,
         metadata=metadata,
-        robot_distance=_robot_distance(distance_cache, fused.flows[0, voxel_index], robot, robot_index, picked, scale),
+        robot_distance=_robot_distance(distance_cache, fused.flows[0], voxel_index, robot, robot_index, picked, scale),
     )
 
 
-def _robot_distance(cache: DistanceCache | None, voxel_points: np.ndarray, robot: RobotFlows,
+def _robot_distance(cache: DistanceCache | None, first: np.ndarray, voxel_index: np.ndarray, robot: RobotFlows,
                     robot_index: np.ndarray, picked: np.ndarray, scale: float) -> np.ndarray | None:  # fmt: skip
     """(T, N) float32 Table-2 distances of the picked scene points, or None without a cache or when the robot
     points were subsampled (their distances would differ on every visit).
 
-    voxel_points (N_voxel, 3) and robot.positions (T, R, 3) are world positions: the clip's centring and
+    first (N_fused, 3): the fused cloud at t = 0; voxel_index (N_voxel,) its voxel-sampled points; picked (N,) the
+    clip's points among those. first and robot.positions (T, R, 3) are world positions: the clip's centring and
     augmentation A = F · s · Rz leave distances unchanged up to the factor s, so the cached values of the
     voxel-sampled cloud serve every crop and augmentation of it."""
     if cache is None or len(robot_index) != robot.num_points:
         return None
-    distances = cache.distances(voxel_points, robot.positions)  # (T, N_voxel) float64
+    distances = cache.distances(first[voxel_index], robot.positions)  # (T, N_voxel) float64
     return (distances[:, picked] * scale).astype(np.float32)
