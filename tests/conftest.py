@@ -74,6 +74,20 @@ def _rotation_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
+def sliding_robot_flows(rng: np.random.Generator, frames: int, num_points: int = 80) -> RobotFlows:
+    """A blob of robot points 30 cm up (3 cm spread) sliding 20 cm along x over the clip; random unit normals."""
+    start = rng.normal(scale=0.03, size=(num_points, 3)) + [0.0, 0.0, 0.3]
+    positions = start[None] + np.linspace(0, 0.2, frames)[:, None, None] * np.array([1.0, 0, 0])
+    normals = rng.normal(size=(num_points, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return RobotFlows(
+        positions=positions.astype(np.float32),
+        normals=np.broadcast_to(normals, (frames, num_points, 3)).astype(np.float32),
+        gripper_openness=np.linspace(1, 0, frames, dtype=np.float32)[:, None],
+        gripper_index=np.zeros(num_points, dtype=np.int64),
+    )
+
+
 def random_raw_clip(
     rng: np.random.Generator,
     clip_id: str,

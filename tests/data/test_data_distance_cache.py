@@ -6,14 +6,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from tests.conftest import random_raw_clip
+from tests.conftest import random_raw_clip, sliding_robot_flows
 
 from pointworld.config import PreprocessConfig
 from pointworld.data.distance_cache import DistanceCache
 from pointworld.data.features import with_robot_distance
 from pointworld.data.pipeline import build_flow_clip
 from pointworld.geometry.neighbors import nearest_robot_distance
-from pointworld.types import RobotFlows
 
 T = 4
 
@@ -72,16 +71,7 @@ def test_past_the_budget_distances_are_computed_and_not_stored(tmp_path, rng):
 
 
 def _robot(rng, r=30):
-    start = rng.normal(scale=0.03, size=(r, 3)) + [0.0, 0.0, 0.3]
-    positions = start[None] + np.linspace(0, 0.2, T)[:, None, None] * np.array([1.0, 0, 0])
-    normals = rng.normal(size=(r, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return RobotFlows(
-        positions=positions.astype(np.float32),
-        normals=np.broadcast_to(normals, (T, r, 3)).astype(np.float32),
-        gripper_openness=np.linspace(1, 0, T, dtype=np.float32)[:, None],
-        gripper_index=np.zeros(r, dtype=np.int64),
-    )
+    return sliding_robot_flows(rng, T, r)
 
 
 def _arrays(clip):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tests.conftest import sliding_robot_flows
 
 from pointworld.config import PreprocessConfig
 from pointworld.data.augment import GeometricAugmentation
@@ -46,16 +47,7 @@ def _camera(rng, name, position, width=32, height=24):
 
 
 def _robot(rng, R=80):
-    start = rng.normal(scale=0.03, size=(R, 3)) + [0.0, 0.0, 0.3]
-    positions = start[None] + np.linspace(0, 0.2, T)[:, None, None] * np.array([1.0, 0, 0])
-    normals = rng.normal(size=(R, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return RobotFlows(
-        positions=positions.astype(np.float32),
-        normals=np.broadcast_to(normals, (T, R, 3)).astype(np.float32),
-        gripper_openness=np.linspace(1, 0, T, dtype=np.float32)[:, None],
-        gripper_index=np.zeros(R, dtype=np.int64),
-    )
+    return sliding_robot_flows(rng, T, R)
 
 
 def _raw(rng, num_cameras=2):
