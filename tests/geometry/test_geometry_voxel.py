@@ -39,6 +39,25 @@ def test_deterministic_pick_is_nearest_voxel_centre():
     )
 
 
+@pytest.mark.parametrize("random_pick", [False, True])
+def test_picks_are_those_of_a_sort_by_voxel_priority_and_index(rng, random_pick):
+    """The pick of each voxel: lowest priority, ties to the lowest index (a three-key sort, written out here)."""
+    pts = rng.integers(0, 6, size=(3000, 3)) * 0.01 + 0.0025  # exact duplicates: many equal priorities
+    size = 0.02
+    got = voxel_sample_indices(pts, size, rng=np.random.default_rng(3) if random_pick else None)
+    keys = voxel_keys(pts, size)
+    ids, _ = voxel_ids(keys)
+    if random_pick:
+        priority = np.random.default_rng(3).random(len(pts))
+    else:
+        priority = np.linalg.norm(pts - (keys + 0.5) * size, axis=1)
+    best: dict[int, tuple[float, int]] = {}
+    for i, (v, p) in enumerate(zip(ids.tolist(), priority.tolist())):
+        if v not in best or p < best[v][0]:
+            best[v] = (p, i)
+    np.testing.assert_array_equal(got, sorted(i for _, i in best.values()))
+
+
 def test_random_pick_varies_but_covers(rng):
     pts = rng.uniform(0, 0.1, size=(500, 3))  # all in one 0.2 voxel
     picks = {int(voxel_sample_indices(pts, 0.2, rng=rng)[0]) for _ in range(20)}
@@ -57,6 +76,7 @@ def test_bounds_filter_drops_points_that_ever_leave():
     flows[3, 3, 1] = -3.01
     flows[1, 4, 2] = np.nan
     np.testing.assert_array_equal(within_bounds_over_clip(flows, 3.0), [True, False, True, False, False])
+    assert within_bounds_over_clip(np.zeros((0, 2, 3)), 1.0).tolist() == [True, True]  # no frames: nothing leaves
     with pytest.raises(ValueError, match="flows"):
         within_bounds_over_clip(np.zeros((4, 3)), 3.0)
 
