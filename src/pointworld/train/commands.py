@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pointworld.config import (
     DISTANCE_CACHE_MB,
@@ -25,6 +26,9 @@ from pointworld.config import (
 )
 from pointworld.data.opening import camera_count, open_shards
 from pointworld.reporting import emit
+
+if TYPE_CHECKING:  # the parser is built without scipy and torch (tests/test_cli.py)
+    from pointworld.data.distance_cache import DistanceCache
 
 
 def default_workers() -> int:
@@ -134,7 +138,7 @@ def _precision(args: argparse.Namespace) -> str:
         raise ValueError(f"--{exc}") from None
 
 
-def _distance_cache(cfg: TrainConfig, out: str):
+def _distance_cache(cfg: TrainConfig, out: str) -> DistanceCache | None:
     """The run's robot-distance cache (<out>/cache/robot_distance), or None: off, or a model that reads no
     distances (GBND)."""
     if cfg.distance_cache_mb == 0 or cfg.model != "pointworld":

@@ -176,8 +176,9 @@ class Trainer:
         if self.info.distributed:
             ids = [self.info.device.index] if self.info.device.type == "cuda" else None
             self.ddp = DistributedDataParallel(self.model, device_ids=ids)
-        # PointWorld's scene features need each clip's robot distances (kd-tree queries, ~10 % of a step):
-        # data workers compute them beside the training process
+        # PointWorld's scene features need each clip's robot distances (kd-tree queries, ~10 % of a step): a
+        # shard source with a distance cache brings them (train.commands), else data workers compute them beside
+        # the training process
         prepare = with_robot_distance if cfg.model == "pointworld" else None
         self.data = MixedClipSource(
             [ClipStream(s, cfg.num_workers, prepare) for s in sources], cfg.domain_weights, seed=cfg.seed
