@@ -58,7 +58,9 @@ def main() -> None:
     ap.add_argument("--out", required=True, help="scratch run folder (emptied first; under torchrun the run goes "
                     "into OUT/run-<torchrun's pid>)")
     ap.add_argument("--steps", type=int, default=22)
-    ap.add_argument("--skip", type=int, default=2, help="first steps not timed")
+    ap.add_argument("--skip", type=int, default=2,
+                    help="first steps not timed (the run's robot-distance cache fills during its first epoch, or "
+                         "before step 0 for up to 64 clips: skip one epoch to time the steady state)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--batch-size", type=int, default=2, help="global batch in clips (the recipe's: 2)")
     ap.add_argument("--command", choices=("stage3", "stage1"), default="stage3",

@@ -38,6 +38,7 @@ def test_a_miss_is_stored_and_a_hit_returns_the_same_values(tmp_path, rng):
     moved[-1] += 0.01  # the last step's robot, 1 cm along every axis
     assert not np.array_equal(cache.distances(scene, moved), first)
     assert len(list((tmp_path / "c").glob("*.npy"))) == 2
+    assert cache.summary()["entries"] == 2 and DistanceCache(tmp_path / "none").summary()["entries"] == 0
 
 
 @pytest.mark.parametrize("damage", ["truncated", "wrong_shape", "not_finite", "garbage"])

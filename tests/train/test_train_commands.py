@@ -164,6 +164,7 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["train_config"]["max_scene_points"] == 20
+    assert summary["distance_cache"]["entries"] == 4 and summary["distance_cache"]["bytes"] > 0
     model, meta = load_trained_model(run)
     assert float(model.displacement_scale) == pytest.approx(0.05)
     pre = run_preprocess_config(meta["train_config"])

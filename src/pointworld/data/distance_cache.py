@@ -64,6 +64,11 @@ class DistanceCache:
         self._store(path, out)
         return out
 
+    def summary(self) -> dict:
+        """{'folder', 'entries', 'bytes'}: what is on disk now (every process's writes)."""
+        files = list(self.folder.glob("*.npy")) if self.folder.is_dir() else []
+        return {"folder": str(self.folder), "entries": len(files), "bytes": sum(f.stat().st_size for f in files)}
+
     def _store(self, path: Path, distances: np.ndarray) -> None:
         buffer = io.BytesIO()
         np.save(buffer, distances, allow_pickle=False)

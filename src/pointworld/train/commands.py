@@ -282,5 +282,7 @@ def run_train(args: argparse.Namespace) -> int:
     summary = trainer.run()
     if info.is_main:
         summary["train_config"] = dataclasses.asdict(cfg)
+        if cache is not None:
+            summary["distance_cache"] = cache.summary()
         emit(summary, args.json)
     return 0
