@@ -39,23 +39,25 @@ def test_deterministic_pick_is_nearest_voxel_centre():
     )
 
 
-@pytest.mark.parametrize("random_pick", [False, True])
-def test_picks_are_those_of_a_sort_by_voxel_priority_and_index(rng, random_pick):
-    """The pick of each voxel: lowest priority, ties to the lowest index (a three-key sort, written out here)."""
+@pytest.mark.parametrize("case", ["nearest", "random", "nan_points"])
+def test_picks_are_those_of_a_sort_by_voxel_priority_and_index(rng, case):
+    """The pick of each voxel: the first of its points sorted by (priority, index), NaN priorities last."""
     pts = rng.integers(0, 6, size=(3000, 3)) * 0.01 + 0.0025  # exact duplicates: many equal priorities
     size = 0.02
-    got = voxel_sample_indices(pts, size, rng=np.random.default_rng(3) if random_pick else None)
-    keys = voxel_keys(pts, size)
+    if case == "nan_points":
+        pts[rng.choice(3000, 40, replace=False), 0] = np.nan
+    gen = np.random.default_rng(3) if case == "random" else None
+    with np.errstate(invalid="ignore"):  # NaN coordinates have no voxel: they share one of their own
+        got = voxel_sample_indices(pts, size, rng=gen)
+        keys = voxel_keys(pts, size)
     ids, _ = voxel_ids(keys)
-    if random_pick:
+    if case == "random":
         priority = np.random.default_rng(3).random(len(pts))
     else:
         priority = np.linalg.norm(pts - (keys + 0.5) * size, axis=1)
-    best: dict[int, tuple[float, int]] = {}
-    for i, (v, p) in enumerate(zip(ids.tolist(), priority.tolist())):
-        if v not in best or p < best[v][0]:
-            best[v] = (p, i)
-    np.testing.assert_array_equal(got, sorted(i for _, i in best.values()))
+    order = np.lexsort((np.arange(len(ids)), priority, ids))  # the specification, as a sort
+    first = np.r_[True, ids[order[1:]] != ids[order[:-1]]]
+    np.testing.assert_array_equal(got, np.sort(order[first]))
 
 
 def test_random_pick_varies_but_covers(rng):

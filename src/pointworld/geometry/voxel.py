@@ -58,9 +58,11 @@ def voxel_sample_indices(
     else:
         priority = rng.random(len(ids))
     # Each voxel's lowest priority, then its first point at that priority: the same picks as a sort by
-    # (voxel, priority, index), in about half the time of that three-key sort.
-    best = np.full(num_voxels, np.inf)
-    np.minimum.at(best, ids, priority)
-    candidates = np.flatnonzero(priority == best[ids])  # ascending point index
+    # (voxel, priority, index), in about half the time of that three-key sort. NaN priorities (NaN points) sort
+    # last there: fmin skips them, and a voxel of NaNs alone keeps best = NaN and picks its first point.
+    best = np.full(num_voxels, np.nan)
+    np.fmin.at(best, ids, priority)
+    voxel_best = best[ids]  # (N,)
+    candidates = np.flatnonzero((priority == voxel_best) | np.isnan(voxel_best))  # ascending point index
     _, first = np.unique(ids[candidates], return_index=True)  # the lowest index of each voxel
     return np.sort(candidates[first]).astype(np.int64)
