@@ -399,9 +399,9 @@ def offsets_from_counts(counts: list[int] | torch.Tensor) -> torch.Tensor:
 
 def batch_index(offsets: torch.Tensor) -> torch.Tensor:
     """(B + 1,) offsets -> (offsets[-1],) int64 index of the clip each packed point belongs to."""
-    counts = offsets[1:] - offsets[:-1]
     import torch
 
+    counts = offsets[1:] - offsets[:-1]
     return torch.repeat_interleave(torch.arange(len(counts), device=offsets.device), counts)
 
 

@@ -67,6 +67,11 @@ def test_past_the_budget_distances_are_computed_and_not_stored(tmp_path, rng):
     for _ in range(2):
         np.testing.assert_array_equal(cache.distances(scene, robot), nearest_robot_distance(scene, robot, np.float64))
     assert cache.misses == 2 and not list((tmp_path / "c").glob("*"))
+    # room for one entry (an entry is its array plus a 128-byte header): the first is stored, the next is not
+    one = DistanceCache(tmp_path / "one", max_bytes=T * 200 * 8 + 128 + 10)
+    one.distances(scene, robot)
+    one.distances(scene, robot + 0.01)
+    assert len(list((tmp_path / "one").glob("*.npy"))) == 1
     with pytest.raises(ValueError, match="max_bytes"):
         DistanceCache(tmp_path, max_bytes=-1)
 

@@ -37,7 +37,8 @@ class DistanceCache:
 
     The budget is counted per process (the files found when it first writes, plus its own writes), so processes
     sharing a folder may together pass it by what each adds; past it, distances are computed and not stored. A
-    write that fails (full or read-only disk) is reported once on stderr and the cache stops storing.
+    write that fails (full or read-only disk) is reported once on stderr and the cache stops storing. `hits` and
+    `misses` count this process's lookups.
     """
 
     def __init__(self, folder: str | os.PathLike, max_bytes: int = DISTANCE_CACHE_MB << 20) -> None:
@@ -70,13 +71,13 @@ class DistanceCache:
         return {"folder": str(self.folder), "entries": len(files), "bytes": sum(f.stat().st_size for f in files)}
 
     def _store(self, path: Path, distances: np.ndarray) -> None:
+        if self._used is None:
+            self._used = _folder_bytes(self.folder)
+        if self._used + distances.nbytes > self.max_bytes:  # past the budget: not even serialised
+            return
         buffer = io.BytesIO()
         np.save(buffer, distances, allow_pickle=False)
         data = buffer.getvalue()
-        if self._used is None:
-            self._used = _folder_bytes(self.folder)
-        if self._used + len(data) > self.max_bytes:
-            return
         try:
             atomic_write_bytes(path, data)
         except OSError as e:  # a full or read-only disk costs the cache, never the training

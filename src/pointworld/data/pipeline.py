@@ -107,9 +107,10 @@ def build_flow_clip(
     centre = np.concatenate([first, robot.positions[0].astype(np.float64)]).mean(axis=0)  # (3,)
 
     voxel_index = index[voxel_sample_indices(first - centre, cfg.voxel_size)]  # (N_voxel,) into the fused cloud
+    voxel_points = fused.flows[0, voxel_index]  # (N_voxel, 3) world positions at t = 0
     robot_path = (robot.positions.astype(np.float64) - centre).reshape(-1, 3)  # (T * R, 3) all steps
     keep, _, _ = crop_spheres(
-        fused.flows[0, voxel_index] - centre,
+        voxel_points - centre,
         robot_path,
         cfg.max_scene_points,
         max_spheres=cfg.crop_max_spheres,
@@ -165,20 +166,20 @@ def build_flow_clip(
         views=tuple(resize_view(c.view, width, height) for c in cameras),
         clip_id=raw.clip_id,
         metadata=metadata,
-        robot_distance=_robot_distance(distance_cache, fused.flows[0], voxel_index, robot, robot_index, picked, scale),
+        robot_distance=_robot_distance(distance_cache, voxel_points, robot, robot_index, picked, scale),
     )
 
 
-def _robot_distance(cache: DistanceCache | None, first: np.ndarray, voxel_index: np.ndarray, robot: RobotFlows,
+def _robot_distance(cache: DistanceCache | None, voxel_points: np.ndarray, robot: RobotFlows,
                     robot_index: np.ndarray, picked: np.ndarray, scale: float) -> np.ndarray | None:  # fmt: skip
     """(T, N) float32 Table-2 distances of the picked scene points, or None without a cache or when the robot
     points were subsampled (their distances would differ on every visit).
 
-    first (N_fused, 3): the fused cloud at t = 0; voxel_index (N_voxel,) its voxel-sampled points; picked (N,) the
-    clip's points among those. first and robot.positions (T, R, 3) are world positions: the clip's centring and
+    voxel_points (N_voxel, 3): the voxel-sampled cloud at t = 0; picked (N,) the clip's points among them.
+    voxel_points and robot.positions (T, R, 3) are world positions: the clip's centring and
     augmentation A = F · s · Rz leave distances unchanged up to the factor s, so the cached values of the
     voxel-sampled cloud serve every crop and augmentation of it."""
     if cache is None or len(robot_index) != robot.num_points:
         return None
-    distances = cache.distances(first[voxel_index], robot.positions)  # (T, N_voxel) float64
+    distances = cache.distances(voxel_points, robot.positions)  # (T, N_voxel) float64
     return (distances[:, picked] * scale).astype(np.float32)

@@ -76,7 +76,7 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 def quat_z_axis(q) -> np.ndarray:
     """(3,) float64 third column of the rotation of one wxyz quaternion: the same bits as
     quat_to_matrix(q)[:, 2], in scalar arithmetic, ~17x faster for the simulator's per-step gripper targets
-    (where quat_to_matrix's array overhead was ~12 % of clip generation)."""
+    (where quat_to_matrix took 2.8 s of a 20 s one-process generation of 12 clips)."""
     w, x, y, z = (float(v) for v in q)
     norm = math.sqrt(w * w + x * x + y * y + z * z)  # summed in numpy's order, so the same rounding
     if norm < 1e-12:
