@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 from tests.conftest import random_flow_clip
@@ -13,6 +15,7 @@ from pointworld.data.features import (
     ROBOT_FEATURE_LAYOUT,
     SCENE_FEATURE_DIM,
     robot_features,
+    robot_follow_displacements,
     scene_feature_layout,
     scene_features,
     with_robot_distance,
@@ -65,6 +68,40 @@ def test_distances_precomputed_per_clip_give_the_same_features(rng):
     lay = scene_feature_layout(batch.num_frames)
     torch.testing.assert_close(scene_features(packed)[:, lay["robot_distance"]],
                                scene_features(batch)[:, lay["robot_distance"]] + 1.0)
+
+
+def test_candidates_of_one_scene_share_their_step_0_queries(rng, monkeypatch):
+    """A planner's batch: clips with one scene and one robot start, different robot motions after it. Each clip's
+    scene features and robot-follow displacements are bit for bit those of the clip packed alone, and only the first
+    clip of a run of such clips queries step 0; a clip with another scene, or another start, queries it again."""
+    import pointworld.data.features as features
+    import pointworld.geometry.neighbors as neighbors
+
+    base = random_flow_clip(rng, num_points=70, num_robot=15, horizon=4)
+    clips = [base]
+    for shift in (0.01, 0.02):  # same start, robot moving another way after it
+        moved = base.robot.positions.copy()
+        moved[1:] += np.float32(shift) * np.arange(1, 5, dtype=np.float32)[:, None, None]
+        clips.append(dataclasses.replace(base, robot=dataclasses.replace(base.robot, positions=moved)))
+    other_scene = dataclasses.replace(base, scene=dataclasses.replace(base.scene, points=base.scene.points + 0.01))
+    other_start = base.robot.positions.copy()
+    other_start[0] += np.float32(0.003)
+    clips += [other_scene, dataclasses.replace(base, robot=dataclasses.replace(base.robot, positions=other_start))]
+
+    steps, follow_queries = [], []
+    distance, nearest_index = neighbors.nearest_robot_distance, features._nearest_index
+    monkeypatch.setattr(neighbors, "nearest_robot_distance",
+                        lambda s, r, *a: steps.append(len(r)) or distance(s, r, *a))
+    monkeypatch.setattr(features, "_nearest_index", lambda q, r: follow_queries.append(1) or nearest_index(q, r))
+    batch = collate_clips(clips)
+    got_features, got_follow = scene_features(batch), robot_follow_displacements(batch)
+    assert steps == [5, 4, 4, 5, 5] and len(follow_queries) == 3
+
+    for b, clip in enumerate(clips):
+        alone = collate_clips([clip])
+        rows = slice(70 * b, 70 * (b + 1))
+        assert torch.equal(got_features[rows], scene_features(alone))
+        assert torch.equal(got_follow[rows], robot_follow_displacements(alone))
 
 
 def test_a_window_of_a_clip_drops_its_precomputed_distances(rng):

@@ -23,7 +23,12 @@ import dataclasses
 import torch
 
 from pointworld.geometry.differences import DEFAULT_DT, finite_differences
-from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch, robot_kdtree
+from pointworld.geometry.neighbors import (
+    nearest_robot_distance,
+    nearest_robot_distance_torch,
+    robot_kdtree,
+    same_start,
+)
 from pointworld.types import FlowClip, PackedBatch
 
 DT = DEFAULT_DT
@@ -126,11 +131,13 @@ def robot_follow_displacements(batch: PackedBatch) -> torch.Tensor:
     robot = batch.robot_positions.to(batch.scene_points.dtype)  # (T, sum R, 3)
     s_off, r_off = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
     out = batch.scene_points.new_empty((batch.scene_points.shape[0], 3 * (robot.shape[0] - 1)))
+    nearest = None
     for b in range(len(s_off) - 1):
         clip_robot = robot[:, r_off[b] : r_off[b + 1]]  # (T, R_b, 3)
         if clip_robot.shape[1] == 0:
             raise ValueError(f"robot_offsets: clip {b} has no robot points")
-        nearest = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
+        if b == 0 or not same_start(batch.scene_points, s_off, robot, r_off, b):  # else clip b - 1's indices
+            nearest = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
         moves = clip_robot[1:, nearest] - clip_robot[0, nearest][None]  # (H, N_b, 3)
         out[s_off[b] : s_off[b + 1]] = moves.permute(1, 0, 2).reshape(moves.shape[1], -1)
     return out

@@ -99,7 +99,11 @@ def _nearest_distance_kdtree(
     robot_positions: torch.Tensor,
     robot_offsets: torch.Tensor,
 ) -> torch.Tensor:
-    """Same contract as `nearest_robot_distance_torch`, one scipy kd-tree per clip and step."""
+    """Same contract as `nearest_robot_distance_torch`, one scipy kd-tree per clip and step.
+
+    A clip whose scene points and step-0 robot points equal the clip before's (a planner's K candidates of one
+    scene, all starting from the robot's current pose) copies that clip's d_0 instead of querying it again.
+    """
     scene = scene_points.detach().cpu().double().numpy()
     robot = robot_positions.detach().cpu().double().numpy()
     s_off, r_off = scene_offsets.tolist(), robot_offsets.tolist()
@@ -107,7 +111,24 @@ def _nearest_distance_kdtree(
     for b in range(len(s_off) - 1):
         if r_off[b + 1] == r_off[b]:
             raise ValueError(f"robot_offsets: clip {b} has no robot points")
-        out[:, s_off[b] : s_off[b + 1]] = nearest_robot_distance(
-            scene[s_off[b] : s_off[b + 1]], robot[:, r_off[b] : r_off[b + 1]]
-        )
+        points, clip_robot = scene[s_off[b] : s_off[b + 1]], robot[:, r_off[b] : r_off[b + 1]]
+        columns = slice(s_off[b], s_off[b + 1])
+        if b > 0 and same_start(scene, s_off, robot, r_off, b):
+            out[0, columns] = out[0, s_off[b - 1] : s_off[b]]
+            out[1:, columns] = nearest_robot_distance(points, clip_robot[1:])
+        else:
+            out[:, columns] = nearest_robot_distance(points, clip_robot)
     return torch.from_numpy(out).to(device=scene_points.device, dtype=scene_points.dtype)
+
+
+def same_start(scene, scene_offsets: list[int], robot, robot_offsets: list[int], b: int) -> bool:
+    """Whether packed clip b (b > 0) has clip b - 1's scene points and step-0 robot points, value for value.
+
+    scene: (sum N, 3) and robot: (T, sum R, 3), numpy arrays or torch tensors; *_offsets: (B + 1) lists.
+    """
+    s0, s1, s2 = scene_offsets[b - 1 : b + 2]
+    r0, r1, r2 = robot_offsets[b - 1 : b + 2]
+    if s1 - s0 != s2 - s1 or r1 - r0 != r2 - r1:
+        return False
+    equal = torch.equal if isinstance(scene, torch.Tensor) else np.array_equal
+    return bool(equal(robot[0, r0:r1], robot[0, r1:r2]) and equal(scene[s0:s1], scene[s1:s2]))
