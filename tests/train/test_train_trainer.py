@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import socket
 import sys
@@ -13,10 +14,12 @@ import torch
 import torch.multiprocessing as mp
 
 from pointworld.config import GBNDConfig, TrainConfig
+from pointworld.data.features import with_robot_distance
 from pointworld.train.checkpoint import list_checkpoints, load_checkpoint
-from pointworld.train.data import ClipListDataset
+from pointworld.train.data import ClipListDataset, worker_clip
 from pointworld.train.schedule import learning_rate
 from pointworld.train.trainer import Trainer
+from pointworld.types import CameraIntrinsics, RGBDView
 from tests.conftest import random_flow_clip
 
 MODEL = GBNDConfig(hidden=16, rounds=2, k_scene=4, k_robot=4, robot_points_per_step=8, horizon=3)
@@ -213,6 +216,24 @@ def test_a_data_worker_does_not_change_training(tmp_path):
             losses.append([float(r["loss"]) for r in csv.DictReader(f)])
     assert len(losses[0]) == 3
     assert losses[0] == losses[1]
+
+
+def test_a_data_worker_sends_clips_without_views():
+    """worker_clip, what a training worker sends: the clip less its RGB-D views (no training step reads them), with
+    the robot distances for PointWorld only; everything else is the clip's own arrays."""
+    clip = random_flow_clip(np.random.default_rng(4), num_points=40, num_robot=6, horizon=3)
+    intr = CameraIntrinsics(fx=20.0, fy=20.0, cx=7.5, cy=5.5, width=16, height=12)
+    view = RGBDView(name="a", rgb=np.zeros((12, 16, 3), np.uint8), depth=np.ones((12, 16), np.float32),
+                    intrinsics=intr, T_world_cam=np.eye(4))
+    clip = dataclasses.replace(clip, views=(view,))
+    for robot_distance in (True, False):
+        sent = worker_clip(clip, robot_distance=robot_distance)
+        assert sent.views == () and clip.views == (view,)
+        assert sent.scene is clip.scene and sent.future_positions is clip.future_positions
+        if robot_distance:
+            assert np.array_equal(sent.robot_distance, with_robot_distance(clip).robot_distance)
+        else:
+            assert sent.robot_distance is None
 
 
 def test_autoregressive_training_modes_run_a_one_step_model(tmp_path):

@@ -8,6 +8,7 @@ which reproduces the exact sequence for any such source, whatever its internals 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import signal
@@ -20,6 +21,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from pointworld.data.features import with_robot_distance
 from pointworld.types import FlowClip
 
 
@@ -41,6 +43,17 @@ def _die_with_parent(parent: int, worker_id: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
     if os.getppid() != parent:  # the parent died before the request above took effect
         os._exit(1)
+
+
+def worker_clip(clip: FlowClip, robot_distance: bool) -> FlowClip:
+    """What a training DataLoader worker hands the training process (ClipStream's `prepare`): the clip without
+    its RGB-D views, and with its Table-2 robot distances when `robot_distance` (PointWorld's scene features).
+
+    Nothing in a training step reads the views (2D features come in scene.features), and a simulated clip's
+    three 320 x 180 views are ~2 MB of its ~2.8 MB pickle: the worker's pipe carried them for nothing.
+    """
+    clip = dataclasses.replace(clip, views=())
+    return with_robot_distance(clip) if robot_distance else clip
 
 
 class ClipListDataset(IterableDataset):
@@ -94,7 +107,7 @@ class ClipStream:
     """An endless stream over one source: epochs follow each other; position = (epoch, consumed).
 
     prepare: an optional picklable FlowClip -> FlowClip that DataLoader workers apply to every clip (work moved
-    off the training process, e.g. pointworld.data.features.with_robot_distance); unused without workers.
+    off the training process, e.g. worker_clip); unused without workers.
     """
 
     def __init__(self, source: Iterable[FlowClip], num_workers: int = 0,

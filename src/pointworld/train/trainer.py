@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import sys
@@ -39,7 +40,6 @@ from tqdm import tqdm
 from pointworld.atomic import atomic_write_text
 from pointworld.config import EvalConfig, TrainConfig, config_from_dict
 from pointworld.data.collate import collate_clips
-from pointworld.data.features import with_robot_distance
 from pointworld.errors import CorruptFileError
 from pointworld.model.allocator import keep_freed_memory
 from pointworld.model.registry import build_model, default_model_config, model_config_class, model_spec
@@ -51,7 +51,7 @@ from pointworld.train.checkpoint import (
     restore_torch_rng,
     save_checkpoint,
 )
-from pointworld.train.data import ClipStream, MixedClipSource
+from pointworld.train.data import ClipStream, MixedClipSource, worker_clip
 from pointworld.train.distributed import DistInfo, barrier, init_distributed, mean_over_processes
 from pointworld.train.loss import pointworld_loss
 from pointworld.train.rollout import rollout_forward, teacher_forced_windows
@@ -179,7 +179,7 @@ class Trainer:
         # PointWorld's scene features need each clip's robot distances (kd-tree queries, ~10 % of a step): a
         # shard source with a distance cache brings them (train.commands), else data workers compute them beside
         # the training process
-        prepare = with_robot_distance if cfg.model == "pointworld" else None
+        prepare = functools.partial(worker_clip, robot_distance=cfg.model == "pointworld")
         self.data = MixedClipSource(
             [ClipStream(s, cfg.num_workers, prepare) for s in sources], cfg.domain_weights, seed=cfg.seed
         )
