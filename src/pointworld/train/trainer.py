@@ -178,7 +178,7 @@ class Trainer:
             self.ddp = DistributedDataParallel(self.model, device_ids=ids)
         # PointWorld's scene features need each clip's robot distances (kd-tree queries, ~10 % of a step): a
         # shard source with a distance cache brings them (train.commands), else data workers compute them beside
-        # the training process
+        # the training process. Workers send no RGB-D views: no step reads them (worker_clip)
         prepare = functools.partial(worker_clip, robot_distance=cfg.model == "pointworld")
         self.data = MixedClipSource(
             [ClipStream(s, cfg.num_workers, prepare) for s in sources], cfg.domain_weights, seed=cfg.seed
