@@ -103,11 +103,38 @@ class ClipListDataset(IterableDataset):
             yield self.clips[int(i)]
 
 
+class _Epochs(IterableDataset):
+    """A source's epochs one after another from its position (epoch, first clip after `skip` consumed ones), every
+    clip tagged with its epoch: what one DataLoader worker iterates for a whole run. A new worker per epoch cost
+    the training process a ~0.27 s wait for the worker's start and first clip at every epoch (2-core Zen 1)."""
+
+    def __init__(self, source: Iterable[FlowClip], epoch: int, skip: int) -> None:
+        self.source, self.epoch, self.skip = source, epoch, skip
+
+    def __iter__(self) -> Iterator[tuple[int, FlowClip]]:
+        epoch, skip = self.epoch, self.skip  # the source is at that position already (ClipStream._open)
+        while True:
+            count = 0
+            for clip in self.source:
+                count += 1
+                yield epoch, clip
+            if count == 0 and skip == 0:
+                raise ValueError("data: a training source yielded no clips")
+            epoch, skip = epoch + 1, 0
+            if hasattr(self.source, "set_epoch"):
+                self.source.set_epoch(epoch)
+
+
+def _tagged(prepare: Callable[[FlowClip], FlowClip], item: tuple[int, FlowClip]) -> tuple[int, FlowClip]:
+    return item[0], prepare(item[1])
+
+
 class ClipStream:
     """An endless stream over one source: epochs follow each other; position = (epoch, consumed).
 
     prepare: an optional picklable FlowClip -> FlowClip that DataLoader workers apply to every clip (work moved
-    off the training process, e.g. worker_clip); unused without workers.
+    off the training process, e.g. worker_clip); unused without workers. One worker serves every epoch (_Epochs);
+    several are started again for each epoch, so that their shares of an epoch end together.
     """
 
     def __init__(self, source: Iterable[FlowClip], num_workers: int = 0,
@@ -116,9 +143,9 @@ class ClipStream:
         self.num_workers = num_workers
         self.prepare = prepare
         self.epoch, self.consumed = 0, 0
-        self._iter: Iterator[FlowClip] | None = None
+        self._iter: Iterator[FlowClip] | Iterator[tuple[int, FlowClip]] | None = None
 
-    def _open(self, skip: int = 0) -> Iterator[FlowClip]:
+    def _open(self, skip: int = 0) -> Iterator[FlowClip] | Iterator[tuple[int, FlowClip]]:
         if hasattr(self.source, "set_epoch"):
             self.source.set_epoch(self.epoch)
         if skip:
@@ -129,12 +156,19 @@ class ClipStream:
             # shuffling, DropPath), so the draw would shift the model's random numbers on every step that opens
             # an epoch: step 1 trained differently with --workers 1 than with 0. The clips themselves are
             # seeded by index (ShardDataset.sample_rng), so the workers' torch seed does not matter to them.
-            loader = DataLoader(self.source, batch_size=None, num_workers=self.num_workers,
-                                collate_fn=self.prepare or _identity,  # applied in the worker, clip by clip
+            prepare = self.prepare or _identity  # applied in the worker, clip by clip
+            tagged = self._tagged_stream()
+            loader = DataLoader(_Epochs(self.source, self.epoch, skip) if tagged else self.source, batch_size=None,
+                                num_workers=self.num_workers,
+                                collate_fn=functools.partial(_tagged, prepare) if tagged else prepare,
                                 generator=torch.Generator().manual_seed(self.epoch),
                                 worker_init_fn=functools.partial(_die_with_parent, os.getpid()))
             return iter(loader)
         return iter(self.source)
+
+    def _tagged_stream(self) -> bool:
+        """Whether the iterator is one worker's _Epochs: (epoch, clip) pairs, endless."""
+        return self.num_workers == 1
 
     def next(self) -> FlowClip:
         if self._iter is None:
@@ -145,6 +179,12 @@ class ClipStream:
                 self._iter = self._open()
                 for _ in range(self.consumed):  # resume: replay the epoch up to the saved position
                     next(self._iter)
+        if self._tagged_stream():  # endless: the tag says when an epoch began
+            epoch, clip = next(self._iter)
+            if epoch != self.epoch:
+                self.epoch, self.consumed = epoch, 0
+            self.consumed += 1
+            return clip
         try:
             clip = next(self._iter)
         except StopIteration:
