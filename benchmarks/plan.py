@@ -1,6 +1,8 @@
 """Planning speed: learned-dynamics candidates/s at K = 1, 16, 64, 256, the time of one full plan per MPPI
 profile, and the planner's own overhead (splines, IK residuals, costs, weighting) as a fraction of the
-dynamics time. Prints one JSON object (and writes it to --out when given).
+dynamics time, and the robot-distance features of one first-window call of 16 candidates packed together (their
+shared step 0 queried once) against the same candidates packed one at a time. Prints one JSON object (and writes
+it to --out when given).
 
 Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/plan.py \
         [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
@@ -27,9 +29,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pointworld.data.features import robot_follow_displacements, scene_features
+from pointworld.plan.candidates import CandidateFlows, robot_flows_for
 from pointworld.plan.commands import load_planning_model
 from pointworld.plan.config import PROFILES, mppi_profile
-from pointworld.plan.dynamics import model_dynamics
+from pointworld.plan.dynamics import model_dynamics, pack_window
 from pointworld.plan.families import default_task, make_env
 from pointworld.plan.mppi import plan_mppi
 from pointworld.plan.runner import arm_reachability, prepare
@@ -59,6 +63,34 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int
     return {"K": K, "dynamics_threads": threads,
             "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
             "candidates_per_cpu_s": K / min(cpu), "repeats": repeats}
+
+
+def robot_feature_time(scene, env, cfg, K: int, horizon: int, repeats: int = 5) -> dict:
+    """CPU seconds of the robot-distance features (Table 2's d_t and the robot-follow displacements: the kd-tree
+    queries) of one first-window call of K candidates, packed as the planner packs them (one scene, one robot
+    start: step 0 is queried once), against the same candidates packed one at a time (nothing shared), alternated;
+    medians of `repeats`."""
+    cands = _candidates(env, cfg, K).window(0, horizon)
+    flows = robot_flows_for(cands, 0, horizon)
+    points = torch.as_tensor(scene.points, dtype=torch.float32).expand(K, -1, -1)
+
+    def one(k: int) -> CandidateFlows:
+        return CandidateFlows(flows.positions[k : k + 1], flows.normals[k : k + 1], flows.openness[k : k + 1],
+                              flows.gripper_index)  # fmt: skip
+
+    packed = [pack_window(points, scene, flows)[0]]
+    singles = [pack_window(points[k : k + 1], scene, one(k))[0] for k in range(K)]
+    times = {"packed": [], "one_by_one": []}
+    for _ in range(repeats):
+        for name, batches in (("packed", packed), ("one_by_one", singles)):
+            tic = time.process_time()
+            for batch in batches:
+                scene_features(batch)
+                robot_follow_displacements(batch)
+            times[name].append(time.process_time() - tic)
+    packed_s, single_s = (float(np.median(times[n])) for n in ("packed", "one_by_one"))
+    return {"K": K, "packed_cpu_s": packed_s, "one_by_one_cpu_s": single_s,
+            "one_by_one_over_packed": single_s / packed_s, "repeats": repeats}  # fmt: skip
 
 
 def measured_plan(world_model, prepared, env, cfg, threads: int, profile: str):
@@ -105,6 +137,7 @@ def main() -> None:
     all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 16 else 1, n)
                  for n in args.dynamics_threads for K in args.ks]  # fmt: skip
     result["learned_dynamics"] = all_rates
+    result["robot_distance_features"] = robot_feature_time(prepared.scene, env, cfg, 16, world_model.horizon)
     plans = [measured_plan(world_model, prepared, env, cfg, n, args.measure_profile) for n in args.dynamics_threads]
     result["measured_plan"], result["measured_plan_by_threads"] = plans[0][0], [row for row, _ in plans]
     plan = plans[0][1]
