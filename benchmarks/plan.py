@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pointworld.data.features import robot_follow_displacements, scene_features
+from pointworld.data.features import robot_follow_displacements, robot_queries, scene_features
 from pointworld.plan.candidates import CandidateFlows, robot_flows_for
 from pointworld.plan.commands import load_planning_model
 from pointworld.plan.config import PROFILES, mppi_profile
@@ -84,9 +84,10 @@ def robot_feature_time(scene, env, cfg, K: int, horizon: int, repeats: int = 5) 
     for _ in range(repeats):
         for name, batches in (("packed", packed), ("one_by_one", singles)):
             tic = time.process_time()
-            for batch in batches:
-                scene_features(batch)
-                robot_follow_displacements(batch)
+            for batch in batches:  # as the model's forward computes them
+                queried, nearest = robot_queries(batch)
+                scene_features(queried)
+                robot_follow_displacements(queried, nearest)
             times[name].append(time.process_time() - tic)
     packed_s, single_s = (float(np.median(times[n])) for n in ("packed", "one_by_one"))
     return {"K": K, "packed_cpu_s": packed_s, "one_by_one_cpu_s": single_s,

@@ -26,6 +26,7 @@ from pointworld.geometry.differences import DEFAULT_DT, finite_differences
 from pointworld.geometry.neighbors import (
     nearest_robot_distance,
     nearest_robot_distance_torch,
+    nearest_robot_points_packed,
     robot_kdtree,
     same_start,
 )
@@ -96,6 +97,19 @@ def with_robot_distance(clip: FlowClip) -> FlowClip:
     return dataclasses.replace(clip, robot_distance=distance)
 
 
+def robot_queries(batch: PackedBatch) -> tuple[PackedBatch, torch.Tensor | None]:
+    """The batch with its Table-2 distances (PackedBatch.robot_distance) and the (sum N,) t = 0 nearest-robot-point
+    indices that robot_follow_displacements takes, from one kd-tree query per clip and step: the indices are step
+    0's queries again. A batch that brings its distances (a data worker's) or is not on the CPU comes back as it is,
+    with None, and each function computes what it needs."""
+    if batch.robot_distance is not None or batch.scene_points.device.type != "cpu":
+        return batch, None
+    distance, nearest = nearest_robot_points_packed(
+        batch.scene_points, batch.scene_offsets, batch.robot_positions, batch.robot_offsets
+    )  # (T, sum N), (sum N,)
+    return dataclasses.replace(batch, robot_distance=distance), nearest
+
+
 def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:
     """(T, sum R, 17) robot features of every packed robot point at every step (layout in the module doc)."""
     positions = batch.robot_positions  # (T, sum R, 3)
@@ -119,9 +133,10 @@ def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:
     return features
 
 
-def robot_follow_displacements(batch: PackedBatch) -> torch.Tensor:
+def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None = None) -> torch.Tensor:
     """(sum N, 3H) per scene point: r_{t,j} - r_{0,j} for t = 1..H (step-major, xyz inner), j = the clip's
-    robot point nearest to the scene point at t = 0.
+    robot point nearest to the scene point at t = 0 (`nearest`: those (sum N,) indices within each clip's robot
+    points when already known, e.g. from robot_queries).
 
     What a point rigidly attached to its nearest robot point would do (the gripper_follow heuristic's
     motion, before its radius gate): an input that makes grasped and carried objects a copy, not an
@@ -131,12 +146,14 @@ def robot_follow_displacements(batch: PackedBatch) -> torch.Tensor:
     robot = batch.robot_positions.to(batch.scene_points.dtype)  # (T, sum R, 3)
     s_off, r_off = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
     out = batch.scene_points.new_empty((batch.scene_points.shape[0], 3 * (robot.shape[0] - 1)))
-    nearest = None
+    given, nearest = nearest, None
     for b in range(len(s_off) - 1):
         clip_robot = robot[:, r_off[b] : r_off[b + 1]]  # (T, R_b, 3)
         if clip_robot.shape[1] == 0:
             raise ValueError(f"robot_offsets: clip {b} has no robot points")
-        if b == 0 or not same_start(batch.scene_points, s_off, robot, r_off, b):  # else clip b - 1's indices
+        if given is not None:
+            nearest = given[s_off[b] : s_off[b + 1]].to(robot.device)
+        elif b == 0 or not same_start(batch.scene_points, s_off, robot, r_off, b):  # else clip b - 1's indices
             nearest = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
         moves = clip_robot[1:, nearest] - clip_robot[0, nearest][None]  # (H, N_b, 3)
         out[s_off[b] : s_off[b + 1]] = moves.permute(1, 0, 2).reshape(moves.shape[1], -1)

@@ -29,16 +29,25 @@ def robot_kdtree(points: np.ndarray) -> cKDTree:
 def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray, dtype=np.float32) -> np.ndarray:
     """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) distances (one kd-tree per step, in float64), returned
     as `dtype` (float32 by default)."""
+    return nearest_robot_points(scene_points, robot_positions, dtype)[0]
+
+
+def nearest_robot_points(
+    scene_points: np.ndarray, robot_positions: np.ndarray, dtype=np.float32
+) -> tuple[np.ndarray, np.ndarray]:
+    """nearest_robot_distance's (T, N) distances and the (T, N) int64 index in [0, R) of the robot point they are
+    measured to, from the same queries."""
     scene_points = np.asarray(scene_points, dtype=np.float64)
     robot_positions = np.asarray(robot_positions, dtype=np.float64)
     if scene_points.ndim != 2 or scene_points.shape[1] != 3:
         raise ValueError(f"scene_points: expected shape (N, 3), got {scene_points.shape}")
     if robot_positions.ndim != 3 or robot_positions.shape[2] != 3 or robot_positions.shape[1] == 0:
         raise ValueError(f"robot_positions: expected shape (T, R>0, 3), got {robot_positions.shape}")
-    out = np.empty((robot_positions.shape[0], len(scene_points)), dtype=dtype)
+    distance = np.empty((robot_positions.shape[0], len(scene_points)), dtype=dtype)
+    index = np.empty(distance.shape, dtype=np.int64)
     for t, robot in enumerate(robot_positions):
-        out[t] = robot_kdtree(robot).query(scene_points, k=1)[0]
-    return out
+        distance[t], index[t] = robot_kdtree(robot).query(scene_points, k=1)
+    return distance, index
 
 
 def nearest_robot_distance_torch(
@@ -99,26 +108,41 @@ def _nearest_distance_kdtree(
     robot_positions: torch.Tensor,
     robot_offsets: torch.Tensor,
 ) -> torch.Tensor:
-    """Same contract as `nearest_robot_distance_torch`, one scipy kd-tree per clip and step.
+    """Same contract as `nearest_robot_distance_torch`, one scipy kd-tree per clip and step."""
+    return nearest_robot_points_packed(scene_points, scene_offsets, robot_positions, robot_offsets)[0]
+
+
+def nearest_robot_points_packed(
+    scene_points: torch.Tensor,
+    scene_offsets: torch.Tensor,
+    robot_positions: torch.Tensor,
+    robot_offsets: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The packed batch's (T, sum N) distances (scene_points' dtype and device) and (sum N,) int64 index, within its
+    clip's robot points, of each scene point's nearest robot point at t = 0 (robot_follow_displacements'), from one
+    scipy kd-tree query per clip and step on the CPU.
 
     A clip whose scene points and step-0 robot points equal the clip before's (a planner's K candidates of one
-    scene, all starting from the robot's current pose) copies that clip's d_0 instead of querying it again.
+    scene, all starting from the robot's current pose) copies that clip's step 0 instead of querying it again.
     """
     scene = scene_points.detach().cpu().double().numpy()
     robot = robot_positions.detach().cpu().double().numpy()
     s_off, r_off = scene_offsets.tolist(), robot_offsets.tolist()
     out = np.empty((robot.shape[0], len(scene)), dtype=np.float64)
+    first = np.empty(len(scene), dtype=np.int64)
     for b in range(len(s_off) - 1):
         if r_off[b + 1] == r_off[b]:
             raise ValueError(f"robot_offsets: clip {b} has no robot points")
         points, clip_robot = scene[s_off[b] : s_off[b + 1]], robot[:, r_off[b] : r_off[b + 1]]
-        columns = slice(s_off[b], s_off[b + 1])
+        columns, before = slice(s_off[b], s_off[b + 1]), slice(s_off[b - 1], s_off[b]) if b else None
         if b > 0 and same_start(scene, s_off, robot, r_off, b):
-            out[0, columns] = out[0, s_off[b - 1] : s_off[b]]
+            out[0, columns], first[columns] = out[0, before], first[before]
             out[1:, columns] = nearest_robot_distance(points, clip_robot[1:])
         else:
-            out[:, columns] = nearest_robot_distance(points, clip_robot)
-    return torch.from_numpy(out).to(device=scene_points.device, dtype=scene_points.dtype)
+            out[:, columns], index = nearest_robot_points(points, clip_robot)
+            first[columns] = index[0]
+    distance = torch.from_numpy(out).to(device=scene_points.device, dtype=scene_points.dtype)
+    return distance, torch.from_numpy(first)
 
 
 def same_start(scene, scene_offsets: list[int], robot, robot_offsets: list[int], b: int) -> bool:

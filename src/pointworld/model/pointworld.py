@@ -24,6 +24,7 @@ from pointworld.data.features import (
     SCENE_FEATURE_DIM,
     robot_features,
     robot_follow_displacements,
+    robot_queries,
     scene_features,
 )
 from pointworld.model.encoders import ENCODER_DIMS
@@ -203,7 +204,10 @@ class PointWorldModel(nn.Module):
                     f"scene_features: encoder {cfg.encoder!r} needs (sum N, {self.image_dim}) 2D features, got "
                     f"{got}; fill them with pointworld.model.encoders.fill_scene_features"
                 )
-        follow = robot_follow_displacements(batch) if cfg.robot_follow_features or cfg.robot_follow_gate else None
+        follow = None
+        if cfg.robot_follow_features or cfg.robot_follow_gate:
+            batch, nearest = robot_queries(batch)  # d_t and step 0's nearest robot points from the same queries
+            follow = robot_follow_displacements(batch, nearest)
         scene_feat, robot_feat = _features(batch, follow if cfg.robot_follow_features else False)
         n = batch.scene_points.shape[0]
         scene_feat = (scene_feat - self.scene_mean) / self.scene_std
