@@ -415,7 +415,8 @@ class PackedBatch:
     point's gripper; robot_offsets: (B + 1,); gripper_openness: (B, T) mean openness over grippers;
     future_positions: optional (H, sum N, 3); visibility: optional (H, sum N) bool;
     is_sim: (B,) bool; clip_ids: B strings; robot_distance: optional (T, sum N) precomputed Table-2 distances
-    (every clip's FlowClip.robot_distance), which scene_features then reads instead of computing them.
+    (every clip's FlowClip.robot_distance, or pointworld.data.features.robot_queries'), which scene_features then
+    reads instead of computing them.
     """
 
     scene_points: torch.Tensor

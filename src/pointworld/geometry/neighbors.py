@@ -68,7 +68,7 @@ def nearest_robot_distance_torch(
     if method not in ("auto", "kdtree", "matmul"):
         raise ValueError(f"method: expected 'auto', 'kdtree' or 'matmul', got {method!r}")
     if method == "kdtree" or (method == "auto" and scene_points.device.type == "cpu"):
-        return _nearest_distance_kdtree(scene_points, scene_offsets, robot_positions, robot_offsets)
+        return nearest_robot_points_packed(scene_points, scene_offsets, robot_positions, robot_offsets)[0]
     T = robot_positions.shape[0]
     out = scene_points.new_empty((T, scene_points.shape[0]))
     s_off, r_off = scene_offsets.tolist(), robot_offsets.tolist()
@@ -100,16 +100,6 @@ def _nearest_distance_block(x: torch.Tensor, robot: torch.Tensor) -> torch.Tenso
     )  # (T, C, R)
     nearest = torch.gather(robot, 1, d2.argmin(dim=2).unsqueeze(-1).expand(-1, -1, 3))  # (T, C, 3)
     return (xs - nearest).norm(dim=-1)
-
-
-def _nearest_distance_kdtree(
-    scene_points: torch.Tensor,
-    scene_offsets: torch.Tensor,
-    robot_positions: torch.Tensor,
-    robot_offsets: torch.Tensor,
-) -> torch.Tensor:
-    """Same contract as `nearest_robot_distance_torch`, one scipy kd-tree per clip and step."""
-    return nearest_robot_points_packed(scene_points, scene_offsets, robot_positions, robot_offsets)[0]
 
 
 def nearest_robot_points_packed(
