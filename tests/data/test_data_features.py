@@ -75,7 +75,7 @@ def test_candidates_of_one_scene_share_their_step_0_queries(rng, monkeypatch):
     """A planner's batch: clips with one scene and one robot start, different robot motions after it. Each clip's
     scene features and robot-follow displacements are bit for bit those of the clip packed alone, and only the first
     clip of a run of such clips queries step 0; a clip with another scene, or another start, queries it again.
-    robot_queries gives the same distances, and the follow indices from the same queries."""
+    robot_queries gives the follow indices from the distances' own queries: none is queried twice."""
     import pointworld.data.features as features
     import pointworld.geometry.neighbors as neighbors
 
@@ -95,14 +95,11 @@ def test_candidates_of_one_scene_share_their_step_0_queries(rng, monkeypatch):
     monkeypatch.setattr(neighbors, "nearest_robot_points", lambda s, r, *a: steps.append(len(r)) or points(s, r, *a))
     monkeypatch.setattr(features, "_nearest_index", lambda q, r: follow_queries.append(1) or nearest_index(q, r))
     batch = collate_clips(clips)
-    got_features, got_follow = scene_features(batch), robot_follow_displacements(batch)
-    assert steps == [5, 4, 4, 5, 5] and len(follow_queries) == 3
-
-    steps.clear()  # the model's way: step 0's queries give the follow indices too
-    follow_queries.clear()
-    queried, nearest = robot_queries(batch)
-    assert torch.equal(scene_features(queried), got_features) and steps == [5, 4, 4, 5, 5]
-    assert torch.equal(robot_follow_displacements(queried, nearest), got_follow) and not follow_queries
+    queried, nearest = robot_queries(batch)  # the model's way: step 0's queries give the follow indices too
+    got_features, got_follow = scene_features(queried), robot_follow_displacements(queried, nearest)
+    assert steps == [5, 4, 4, 5, 5] and not follow_queries
+    assert torch.equal(scene_features(batch), got_features)  # computed by scene_features itself: the same sharing
+    assert steps == [5, 4, 4, 5, 5] * 2
     precomputed = collate_clips([with_robot_distance(c) for c in clips])  # a data worker's: nothing to query
     same, no_index = robot_queries(precomputed)
     assert same is precomputed and no_index is None

@@ -28,7 +28,6 @@ from pointworld.geometry.neighbors import (
     nearest_robot_distance_torch,
     nearest_robot_points_packed,
     robot_kdtree,
-    same_start,
 )
 from pointworld.types import FlowClip, PackedBatch
 
@@ -136,7 +135,8 @@ def robot_features(batch: PackedBatch, dt: float = DT) -> torch.Tensor:
 def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None = None) -> torch.Tensor:
     """(sum N, 3H) per scene point: r_{t,j} - r_{0,j} for t = 1..H (step-major, xyz inner), j = the clip's
     robot point nearest to the scene point at t = 0 (`nearest`: those (sum N,) indices within each clip's robot
-    points when already known, e.g. from robot_queries).
+    points when already known: robot_queries gives them from the distances' queries, once per run of clips with
+    one scene and start, as a planner packs its candidates).
 
     What a point rigidly attached to its nearest robot point would do (the gripper_follow heuristic's
     motion, before its radius gate): an input that makes grasped and carried objects a copy, not an
@@ -146,16 +146,15 @@ def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None 
     robot = batch.robot_positions.to(batch.scene_points.dtype)  # (T, sum R, 3)
     s_off, r_off = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
     out = batch.scene_points.new_empty((batch.scene_points.shape[0], 3 * (robot.shape[0] - 1)))
-    given, nearest = nearest, None
     for b in range(len(s_off) - 1):
         clip_robot = robot[:, r_off[b] : r_off[b + 1]]  # (T, R_b, 3)
         if clip_robot.shape[1] == 0:
             raise ValueError(f"robot_offsets: clip {b} has no robot points")
-        if given is not None:
-            nearest = given[s_off[b] : s_off[b + 1]].to(robot.device)
-        elif b == 0 or not same_start(batch.scene_points, s_off, robot, r_off, b):  # else clip b - 1's indices
-            nearest = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
-        moves = clip_robot[1:, nearest] - clip_robot[0, nearest][None]  # (H, N_b, 3)
+        if nearest is None:
+            index = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
+        else:
+            index = nearest[s_off[b] : s_off[b + 1]].to(robot.device)
+        moves = clip_robot[1:, index] - clip_robot[0, index][None]  # (H, N_b, 3)
         out[s_off[b] : s_off[b + 1]] = moves.permute(1, 0, 2).reshape(moves.shape[1], -1)
     return out
 
