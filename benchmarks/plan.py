@@ -1,8 +1,8 @@
 """Planning speed: learned-dynamics candidates/s at K = 1, 16, 64, 256, the time of one full plan per MPPI
 profile, and the planner's own overhead (splines, IK residuals, costs, weighting) as a fraction of the
 dynamics time, and the robot-distance features of one first-window call of 16 candidates packed together (their
-shared step 0 queried once) against the same candidates packed one at a time. Prints one JSON object (and writes
-it to --out when given).
+shared step 0 queried once) against the same candidates packed one at a time (robot_feature_time). Prints one
+JSON object (and writes it to --out when given).
 
 Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/plan.py \
         [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from pointworld.data.features import robot_follow_displacements, robot_queries, scene_features
-from pointworld.plan.candidates import CandidateFlows, robot_flows_for
+from pointworld.plan.candidates import robot_flows_for
 from pointworld.plan.commands import load_planning_model
 from pointworld.plan.config import PROFILES, mppi_profile
 from pointworld.plan.dynamics import model_dynamics, pack_window
@@ -67,31 +67,38 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int
 
 def robot_feature_time(scene, env, cfg, K: int, horizon: int, repeats: int = 5) -> dict:
     """CPU seconds of the robot-distance features (Table 2's d_t and the robot-follow displacements: the kd-tree
-    queries) of one first-window call of K candidates, packed as the planner packs them (one scene, one robot
-    start: step 0 is queried once), against the same candidates packed one at a time (nothing shared), alternated;
-    medians of `repeats`."""
+    queries) of one first-window call of K candidates, medians of `repeats`, alternated: packed as the planner packs
+    them (one scene, one robot start: step 0 is queried once) and as the forward computes them (robot_queries);
+    the same candidates packed one at a time (nothing shared); and one at a time with step 0 queried twice, once
+    for the distances and once for the robot-follow indices (what the forward did before robot_queries)."""
     cands = _candidates(env, cfg, K).window(0, horizon)
-    flows = robot_flows_for(cands, 0, horizon)
     points = torch.as_tensor(scene.points, dtype=torch.float32).expand(K, -1, -1)
 
-    def one(k: int) -> CandidateFlows:
-        return CandidateFlows(flows.positions[k : k + 1], flows.normals[k : k + 1], flows.openness[k : k + 1],
-                              flows.gripper_index)  # fmt: skip
+    def pack(part: slice):
+        return pack_window(points[part], scene, robot_flows_for(cands.select(part), 0, horizon))[0]
 
-    packed = [pack_window(points, scene, flows)[0]]
-    singles = [pack_window(points[k : k + 1], scene, one(k))[0] for k in range(K)]
-    times = {"packed": [], "one_by_one": []}
+    def forward_way(batch) -> None:
+        queried, nearest = robot_queries(batch)
+        scene_features(queried)
+        robot_follow_displacements(queried, nearest)
+
+    def step0_twice(batch) -> None:
+        scene_features(batch)
+        robot_follow_displacements(batch)
+
+    packed, singles = [pack(slice(0, K))], [pack(slice(k, k + 1)) for k in range(K)]
+    cases = {"packed": (packed, forward_way), "one_by_one": (singles, forward_way),
+             "one_by_one_step0_twice": (singles, step0_twice)}  # fmt: skip
+    times = {name: [] for name in cases}
     for _ in range(repeats):
-        for name, batches in (("packed", packed), ("one_by_one", singles)):
+        for name, (batches, features) in cases.items():
             tic = time.process_time()
-            for batch in batches:  # as the model's forward computes them
-                queried, nearest = robot_queries(batch)
-                scene_features(queried)
-                robot_follow_displacements(queried, nearest)
+            for batch in batches:
+                features(batch)
             times[name].append(time.process_time() - tic)
-    packed_s, single_s = (float(np.median(times[n])) for n in ("packed", "one_by_one"))
-    return {"K": K, "packed_cpu_s": packed_s, "one_by_one_cpu_s": single_s,
-            "one_by_one_over_packed": single_s / packed_s, "repeats": repeats}  # fmt: skip
+    out = {"K": K, "repeats": repeats}
+    out.update({f"{name}_cpu_s": float(np.median(t)) for name, t in times.items()})
+    return out
 
 
 def measured_plan(world_model, prepared, env, cfg, threads: int, profile: str):
