@@ -28,8 +28,9 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONHASHSEED=0
 export OMP_NUM_THREADS=1
 # Each `train` command takes one DataLoader worker by default (on 2+ CPUs): it reads and decodes the clips and
 # computes their robot distances, and the model is the same step for step. The distances are computed once per clip
-# and read back at every later visit (the run's <out>/cache/robot_distance, ~100 MB for the 320 clips). A lone stage-5 training took 1.2-1.3x
-# less wall time per step; the two trainings side by side here lost nothing to their workers (measured).
+# and read back at every later visit (the run's <out>/cache/robot_distance, ~100 MB for the 320 clips). A lone
+# stage-5 training took 1.2-1.3x less wall time per step; the two trainings side by side here lost nothing to their
+# workers (measured).
 # The trainings that run alone (stages 4 and 5) run as PROCS DDP processes (`train --processes`), one core each:
 # the same run to float rounding, 1.1-1.4x less wall time per step than one process on 2 cores (four rounds of
 # benchmarks/train_step.py; README, "Both cores for one job"). The shipped model's stages 4 and 5 ran as one process; PROCS=1 reruns them that way,
