@@ -148,3 +148,21 @@ def test_dense_table_and_binary_search_kernel_maps_are_identical(monkeypatch):
         assert dense.bounds == search.bounds and dense.src.numel() > 0
         for name in ("point_voxel", "voxel_count", "src", "dst"):
             assert torch.equal(getattr(dense, name), getattr(search, name)), name
+
+
+def test_float32_cpu_inference_takes_the_table_path_only_on_avx512(monkeypatch):
+    import pointworld.model.sparse_conv as sc
+
+    # a large narrow level where two points share each voxel: the table path's case on an AVX-512 CPU
+    side = 28
+    grid = torch.nonzero(torch.ones(side, side, side, dtype=torch.bool)).repeat(2, 1)  # (2 side^3, 3)
+    nbr = build_neighbours(grid, torch.zeros(grid.shape[0], dtype=torch.int64))
+    assert nbr.num_rows >= sc.TABLE_MIN_ROWS
+    with torch.no_grad():
+        monkeypatch.setattr(sc, "cpu_flags", lambda: frozenset({"avx2", "avx512f"}))
+        assert sc._use_table(32, 32, nbr, torch.float32)
+        assert not sc._use_table(256, 256, nbr, torch.float32)  # too wide
+        monkeypatch.setattr(sc, "cpu_flags", lambda: frozenset({"avx2"}))
+        assert not sc._use_table(32, 32, nbr, torch.float32)
+        assert sc._use_table(32, 32, nbr, torch.bfloat16)  # bf16 inference: the table everywhere
+    assert not sc._use_table(32, 32, nbr, torch.bfloat16)  # gradients: the pair path

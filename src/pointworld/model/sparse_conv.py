@@ -40,6 +40,8 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from pointworld.model.precision import cpu_flags
+
 # The 27 offsets in (dx, dy, dz) order matching conv3d's kernel index (dx + 1, dy + 1, dz + 1).
 OFFSETS = torch.tensor(list(itertools.product((-1, 0, 1), repeat=3)), dtype=torch.int64)  # (27, 3)
 CENTRE = 13
@@ -377,18 +379,24 @@ TABLE_MAX_CHANNELS = 128
 """Widest float32 conv (max of C_in, C_out) that takes the table path in inference (on shared-voxel levels)."""
 TABLE_MIN_ROWS = 16384
 """Fewest rows (points or voxels) of a level where a float32 inference conv takes the table path."""
+TABLE_FP32_CPU_FLAG = "avx512f"
+"""A float32 CPU inference conv takes the table path only where the CPU has this /proc/cpuinfo flag."""
 
 
 def _use_table(c_in: int, c_out: int, nbr: VoxelNeighbours, dtype: torch.dtype) -> bool:
     """Which path is faster, as measured on one CPU thread (benchmarks/ptv3.py, benchmarks/model.py, process CPU
     time): with gradients, the pair path in float32 and in bf16 (its backward moves less memory); in bf16
     inference the table path at every width (bf16 GEMMs on AMX gain more from one large GEMM than they lose to the
-    table's ~3x multiply-adds); in float32 inference the table path only on large narrow levels where many points
-    share voxels (batched planning candidates: robot points of all steps), the pair path otherwise (on the PTv3
-    default config at 50k points the table path made the float32 forward 1.25x slower)."""
+    table's ~3x multiply-adds). In float32 inference, on an AVX-512 CPU, the table path on large narrow levels where
+    many points share voxels (batched planning candidates, robot points of all steps), the pair path otherwise (on
+    the PTv3 default config at 50k points the table path made the float32 forward 1.25x slower). Without AVX-512
+    (a 2-core Zen 1) the pair path was 1.6-2.4x faster than the table on every level of a planning forward of 16
+    candidates, robot tokens pooled or not, so float32 inference there always takes it."""
     if torch.is_grad_enabled():
         return False
     if dtype in (torch.bfloat16, torch.float16):
         return True
+    if nbr.src.device.type == "cpu" and TABLE_FP32_CPU_FLAG not in cpu_flags():
+        return False
     shared = nbr.num_voxels <= 0.75 * nbr.point_voxel.shape[0]  # many points per voxel (robot points of all steps)
     return shared and max(c_in, c_out) <= TABLE_MAX_CHANNELS and nbr.num_rows >= TABLE_MIN_ROWS
