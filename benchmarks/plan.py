@@ -142,7 +142,7 @@ def main() -> None:
         "num_scene_points": prepared.scene.num_points, "num_robot_points": 500,
         "window": world_model.horizon,
     }  # fmt: skip
-    all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 16 else 1, n)
+    all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 64 else 2, n)
                  for n in args.dynamics_threads for K in args.ks]  # fmt: skip
     result["learned_dynamics"] = all_rates
     result["robot_distance_features"] = robot_feature_time(prepared.scene, env, cfg, 16, world_model.horizon)

@@ -352,7 +352,9 @@ class FlowClip:
     views: the RGB-D views the scene came from (for 2D encoders), possibly empty;
     robot_distance: optional (T, N) float32 distance of each scene point to the nearest robot point at each
     frame (Table 2's d_t), precomputed by a training data worker (pointworld.data.features.with_robot_distance)
-    so that the model does not compute it; None: the model does.
+    so that the model does not compute it; None: the model does. robot_nearest: optional (N,) int64 index in
+    [0, R) of each scene point's nearest robot point at t = 0, from the same queries (what
+    pointworld.data.features.robot_follow_displacements reads); only beside robot_distance.
     """
 
     scene: SceneState
@@ -364,6 +366,7 @@ class FlowClip:
     clip_id: str = ""
     metadata: dict[str, Any] = field(default_factory=dict)
     robot_distance: np.ndarray | None = None
+    robot_nearest: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
@@ -378,6 +381,12 @@ class FlowClip:
             raise ValueError("visibility: given without future_positions")
         if self.robot_distance is not None:
             check_array("robot_distance", self.robot_distance, (H + 1, N))
+        if self.robot_nearest is not None:
+            if self.robot_distance is None:
+                raise ValueError("robot_nearest: given without robot_distance (both come from the same queries)")
+            check_array("robot_nearest", self.robot_nearest, (N,), kind="i")
+            if N and (int(self.robot_nearest.min()) < 0 or int(self.robot_nearest.max()) >= self.robot.num_points):
+                raise ValueError(f"robot_nearest: indices must lie in [0, {self.robot.num_points}) (the robot points)")
         self.views = tuple(self.views)
 
     @property
@@ -416,7 +425,8 @@ class PackedBatch:
     future_positions: optional (H, sum N, 3); visibility: optional (H, sum N) bool;
     is_sim: (B,) bool; clip_ids: B strings; robot_distance: optional (T, sum N) precomputed Table-2 distances
     (every clip's FlowClip.robot_distance, or pointworld.data.features.robot_queries'), which scene_features then
-    reads instead of computing them.
+    reads instead of computing them; robot_nearest: optional (sum N,) int64 t = 0 nearest-robot-point index
+    within each clip's robot points (every clip's FlowClip.robot_nearest), which robot_follow_displacements reads.
     """
 
     scene_points: torch.Tensor
@@ -435,6 +445,7 @@ class PackedBatch:
     visibility: torch.Tensor | None = None
     clip_ids: tuple[str, ...] = ()
     robot_distance: torch.Tensor | None = None
+    robot_nearest: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:

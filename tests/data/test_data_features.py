@@ -64,7 +64,12 @@ def test_distances_precomputed_per_clip_give_the_same_features(rng):
     packed = collate_clips(prepared)
     assert packed.robot_distance.shape == (batch.num_frames, 95)
     assert torch.equal(scene_features(packed), scene_features(batch))
+    assert packed.robot_nearest.shape == (95,) and packed.robot_nearest.dtype == torch.int64
+    assert torch.equal(packed.robot_nearest[60:], torch.from_numpy(prepared[1].robot_nearest))  # each clip's own
     assert collate_clips([prepared[0], clips[1]]).robot_distance is None
+    assert collate_clips([prepared[0], clips[1]]).robot_nearest is None
+    lacking = dataclasses.replace(prepared[1], robot_nearest=None)  # distances without indices: the model queries
+    assert collate_clips([prepared[0], lacking]).robot_nearest is None
     packed.robot_distance = packed.robot_distance + 1.0  # it is what the features read
     lay = scene_feature_layout(batch.num_frames)
     torch.testing.assert_close(scene_features(packed)[:, lay["robot_distance"]],
@@ -101,8 +106,10 @@ def test_candidates_of_one_scene_share_their_step_0_queries(rng, monkeypatch):
     assert torch.equal(scene_features(batch), got_features)  # computed by scene_features itself: the same sharing
     assert steps == [5, 4, 4, 5, 5] * 2
     precomputed = collate_clips([with_robot_distance(c) for c in clips])  # a data worker's: nothing to query
-    same, no_index = robot_queries(precomputed)
-    assert same is precomputed and no_index is None
+    del steps[:]
+    same, worker_nearest = robot_queries(precomputed)
+    assert same is precomputed and torch.equal(worker_nearest, nearest) and not steps
+    assert torch.equal(robot_follow_displacements(same, worker_nearest), got_follow) and not follow_queries
 
     for b, clip in enumerate(clips):
         alone = collate_clips([clip])
@@ -117,7 +124,7 @@ def test_a_window_of_a_clip_drops_its_precomputed_distances(rng):
     clips, _ = _batch(rng)
     packed = collate_clips([with_robot_distance(c) for c in clips])
     window = window_batch(packed, 2, packed.scene_points + 0.01, 3)  # other points, other frames
-    assert window.robot_distance is None
+    assert window.robot_distance is None and window.robot_nearest is None
 
 
 def test_a_clip_refuses_distances_of_the_wrong_shape(rng):
@@ -128,6 +135,13 @@ def test_a_clip_refuses_distances_of_the_wrong_shape(rng):
     clip = random_flow_clip(rng, num_points=10, num_robot=4, horizon=3)
     with pytest.raises(ValueError, match="robot_distance"):
         dataclasses.replace(clip, robot_distance=np.zeros((3, 10), np.float32))  # T is 4
+    distance = np.zeros((4, 10), np.float32)
+    with pytest.raises(ValueError, match="robot_nearest: given without robot_distance"):
+        dataclasses.replace(clip, robot_nearest=np.zeros(10, np.int64))
+    with pytest.raises(ValueError, match="robot_nearest: expected shape"):
+        dataclasses.replace(clip, robot_distance=distance, robot_nearest=np.zeros(9, np.int64))
+    with pytest.raises(ValueError, match=r"robot_nearest: indices must lie in \[0, 4\)"):
+        dataclasses.replace(clip, robot_distance=distance, robot_nearest=np.full(10, 4, np.int64))
 
 
 def test_robot_feature_layout(rng):

@@ -174,7 +174,7 @@ def test_train_records_preprocessing_and_displacement_scale_and_eval_uses_them(s
     full = next(iter(open_shards(str(shard_dir), train=False, seed=0, num_cameras=None)))
     assert len(capped.scene.points) == 20 < len(full.scene.points)
     # The clips' robot distances went through the run's cache: one entry per clip (4 clips, each seen).
-    assert len(list((run / "cache" / "robot_distance").glob("*.npy"))) == 4
+    assert len(list((run / "cache" / "robot_distance").glob("*.npz"))) == 4
 
     assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

@@ -54,4 +54,6 @@ def collate_clips(clips: Sequence[FlowClip]) -> PackedBatch:
         batch.visibility = _cat([c.visibility for c in clips], 1, torch.bool)
     if all(c.robot_distance is not None for c in clips):  # else the model computes them all
         batch.robot_distance = _cat([c.robot_distance for c in clips], 1, torch.float32)
+        if all(c.robot_nearest is not None for c in clips):  # indices within each clip's robot points
+            batch.robot_nearest = _cat([c.robot_nearest for c in clips], 0, torch.int64)
     return batch

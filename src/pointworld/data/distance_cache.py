@@ -5,13 +5,17 @@ with a new augmentation. The distances d_t = min_j || x0_i - r_{t,j} || do not c
 similarity map A = F · s · Rz (they scale by s), nor under the centring, so they are computed once per clip, in
 world coordinates, on the clip's voxel-sampled scene points (before the random crop and caps), and read back on
 every later visit (`pointworld.data.pipeline.build_flow_clip`). On the 2-core CPU box the kd-tree queries were
-half of a data worker's time per clip, and under two DDP processes the workers share the trainers' cores.
+half of a data worker's time per clip, and under two DDP processes the workers share the trainers' cores. Each
+entry also keeps the index of every scene point's nearest robot point at t = 0 (the robot-follow features' input),
+which the augmentation does not change either.
 
 Entries are content-addressed: the file name is a digest of the exact bytes of the scene and robot positions
 they were computed from, so a changed clip, camera choice, voxel size or robot sampling is a new entry, never a
-stale one. Files are written atomically; one that does not read back as a finite (T, N) float64 array of the
-expected shape is recomputed and replaced. Several processes (DataLoader workers, DDP ranks) may share a folder:
-two that compute the same entry write the same bytes.
+stale one. Files (`<digest>.npz`: `distance`, a (T, N) float64 array, and `nearest`, (N,) int64) are written
+atomically; one that does not read back whole, finite, of the expected shapes and with indices among the robot
+points is recomputed and replaced. Several processes (DataLoader workers, DDP ranks) may share a folder: two that
+compute the same entry write the same bytes. Entries of the earlier format (`<digest>.npy`, distances alone) are
+not read; they still count against the budget until the folder is deleted.
 """
 
 from __future__ import annotations
@@ -21,15 +25,16 @@ import hashlib
 import io
 import os
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from pointworld.atomic import atomic_write_bytes
 from pointworld.config import DISTANCE_CACHE_MB
-from pointworld.geometry.neighbors import nearest_robot_distance
+from pointworld.geometry.neighbors import nearest_robot_points
 
-_VERSION = b"pointworld-robot-distance-v1"
+_VERSION = b"pointworld-robot-distance-v2"
 
 
 class DistanceCache:
@@ -50,33 +55,34 @@ class DistanceCache:
         self.hits = 0
         self.misses = 0
 
-    def distances(self, scene_points: np.ndarray, robot_positions: np.ndarray) -> np.ndarray:
-        """scene_points (N, 3), robot_positions (T, R, 3), world coordinates -> (T, N) float64 distances."""
+    def queries(self, scene_points: np.ndarray, robot_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """scene_points (N, 3), robot_positions (T, R, 3), world coordinates -> (T, N) float64 distances and the
+        (N,) int64 index in [0, R) of each scene point's nearest robot point at t = 0."""
         scene = np.ascontiguousarray(scene_points)
         robot = np.ascontiguousarray(robot_positions)
-        path = self.folder / f"{_digest(scene, robot)}.npy"
-        shape = (robot.shape[0], scene.shape[0])
-        cached = _read(path, shape)
+        path = self.folder / f"{_digest(scene, robot)}.npz"
+        cached = _read(path, robot.shape[0], scene.shape[0], robot.shape[1])
         if cached is not None:
             self.hits += 1
             return cached
         self.misses += 1
-        out = nearest_robot_distance(scene, robot, dtype=np.float64)  # (T, N)
-        self._store(path, out)
+        distance, nearest = nearest_robot_points(scene, robot, dtype=np.float64)  # (T, N), (T, N)
+        out = distance, nearest[0]
+        self._store(path, *out)
         return out
 
     def summary(self) -> dict:
         """{'folder', 'entries', 'bytes'}: what is on disk now (every process's writes)."""
-        files = list(self.folder.glob("*.npy")) if self.folder.is_dir() else []
+        files = list(self.folder.glob("*.npz")) if self.folder.is_dir() else []
         return {"folder": str(self.folder), "entries": len(files), "bytes": sum(f.stat().st_size for f in files)}
 
-    def _store(self, path: Path, distances: np.ndarray) -> None:
+    def _store(self, path: Path, distance: np.ndarray, nearest: np.ndarray) -> None:
         if self._used is None:
             self._used = _folder_bytes(self.folder)
-        if self._used + distances.nbytes > self.max_bytes:  # past the budget: not even serialised
+        if self._used + distance.nbytes + nearest.nbytes > self.max_bytes:  # past the budget: not even serialised
             return
         buffer = io.BytesIO()
-        np.save(buffer, distances, allow_pickle=False)
+        np.savez(buffer, distance=distance, nearest=nearest)
         data = buffer.getvalue()
         try:
             atomic_write_bytes(path, data)
@@ -96,15 +102,24 @@ def _digest(scene: np.ndarray, robot: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def _read(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
-    """The entry at path if it is whole and of the expected shape, else None (missing or damaged)."""
+def _read(path: Path, steps: int, points: int, robot_points: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The entry at path, (steps, points) distances and (points,) indices in [0, robot_points), if it is whole and
+    of the expected shapes, else None (missing or damaged)."""
     try:
-        out = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError):  # missing, or damaged (then recomputed and replaced)
+        entry = np.load(path, allow_pickle=False)
+        if not isinstance(entry, np.lib.npyio.NpzFile):  # a lone .npy: not an entry of this format
+            return None
+        with entry:
+            distance, nearest = entry["distance"], entry["nearest"]
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):  # missing, or damaged: recomputed
         return None
-    if out.shape != shape or out.dtype != np.float64 or not np.isfinite(out).all():
+    if distance.shape != (steps, points) or distance.dtype != np.float64 or not np.isfinite(distance).all():
         return None
-    return out
+    if nearest.shape != (points,) or nearest.dtype != np.int64:
+        return None
+    if points and (int(nearest.min()) < 0 or int(nearest.max()) >= robot_points):
+        return None
+    return distance, nearest
 
 
 def _folder_bytes(folder: Path) -> int:

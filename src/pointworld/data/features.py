@@ -24,8 +24,8 @@ import torch
 
 from pointworld.geometry.differences import DEFAULT_DT, finite_differences
 from pointworld.geometry.neighbors import (
-    nearest_robot_distance,
     nearest_robot_distance_torch,
+    nearest_robot_points,
     nearest_robot_points_packed,
     robot_kdtree,
 )
@@ -86,22 +86,26 @@ def scene_features(batch: PackedBatch) -> torch.Tensor:
 
 
 def with_robot_distance(clip: FlowClip) -> FlowClip:
-    """The clip with its Table-2 distances d_t precomputed (FlowClip.robot_distance), the same values
-    scene_features would compute. A training DataLoader worker runs it (pointworld.train.data.ClipStream), so
-    the kd-tree queries, ~10 % of a training step, overlap the model's forward and backward. A clip that has
-    them already (build_flow_clip's distance cache) is returned as it is."""
+    """The clip with its Table-2 distances d_t and t = 0 nearest-robot-point indices precomputed
+    (FlowClip.robot_distance, robot_nearest), the same values scene_features and robot_follow_displacements would
+    compute. A training DataLoader worker runs it (pointworld.train.data.ClipStream), so the kd-tree queries, ~10 %
+    of a training step, overlap the model's forward and backward. A clip that has its distances already
+    (build_flow_clip's distance cache) is returned as it is."""
     if clip.robot_distance is not None:
         return clip
-    distance = nearest_robot_distance(clip.scene.points, clip.robot.positions)  # (T, N) float32
-    return dataclasses.replace(clip, robot_distance=distance)
+    distance, nearest = nearest_robot_points(clip.scene.points, clip.robot.positions)  # (T, N) float32, (T, N)
+    return dataclasses.replace(clip, robot_distance=distance, robot_nearest=nearest[0])
 
 
 def robot_queries(batch: PackedBatch) -> tuple[PackedBatch, torch.Tensor | None]:
     """The batch with its Table-2 distances (PackedBatch.robot_distance) and the (sum N,) t = 0 nearest-robot-point
     indices that robot_follow_displacements takes, from one kd-tree query per clip and step: the indices are step
-    0's queries again. A batch that brings its distances (a data worker's) or is not on the CPU comes back as it is,
-    with None, and each function computes what it needs."""
-    if batch.robot_distance is not None or batch.scene_points.device.type != "cpu":
+    0's queries again. A batch that brings its distances (a data worker's) comes back as it is, with the indices
+    that came with them (PackedBatch.robot_nearest) or None; so does a batch not on the CPU, and each function then
+    computes what it needs."""
+    if batch.robot_distance is not None:
+        return batch, batch.robot_nearest
+    if batch.scene_points.device.type != "cpu":
         return batch, None
     distance, nearest = nearest_robot_points_packed(
         batch.scene_points, batch.scene_offsets, batch.robot_positions, batch.robot_offsets

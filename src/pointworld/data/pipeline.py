@@ -84,9 +84,10 @@ def build_flow_clip(
     raw: the stored clip; cfg: preprocessing settings; rng: None for deterministic evaluation (no
     augmentation), a generator for training; camera_names: fuse exactly these views; robot_flows:
     (T, R, 3) flows in the cameras' world frame to use instead of running forward kinematics on
-    raw.robot; distance_cache: also give the clip its Table-2 robot distances (FlowClip.robot_distance),
-    read from or added to this cache (pointworld.data.distance_cache) where every robot point is kept. Returns
-    a FlowClip whose metadata["preprocess"] records the cameras, the centre and the sampled augmentation.
+    raw.robot; distance_cache: also give the clip its Table-2 robot distances and t = 0 nearest robot points
+    (FlowClip.robot_distance, robot_nearest), read from or added to this cache (pointworld.data.distance_cache)
+    where every robot point is kept. Returns a FlowClip whose metadata["preprocess"] records the cameras, the
+    centre and the sampled augmentation.
     """
     check_preprocess_config(cfg)
     cameras = choose_cameras(raw.cameras, cfg.num_cameras, rng, camera_names)
@@ -166,20 +167,22 @@ def build_flow_clip(
         views=tuple(resize_view(c.view, width, height) for c in cameras),
         clip_id=raw.clip_id,
         metadata=metadata,
-        robot_distance=_robot_distance(distance_cache, voxel_points, robot, robot_index, picked, scale),
+        **_robot_queries(distance_cache, voxel_points, robot, robot_index, picked, scale),
     )
 
 
-def _robot_distance(cache: DistanceCache | None, voxel_points: np.ndarray, robot: RobotFlows,
-                    robot_index: np.ndarray, picked: np.ndarray, scale: float) -> np.ndarray | None:  # fmt: skip
-    """(T, N) float32 Table-2 distances of the picked scene points, or None without a cache or when the robot
-    points were subsampled (their distances would differ on every visit).
+def _robot_queries(cache: DistanceCache | None, voxel_points: np.ndarray, robot: RobotFlows,
+                   robot_index: np.ndarray, picked: np.ndarray, scale: float) -> dict[str, np.ndarray]:  # fmt: skip
+    """FlowClip's robot_distance, (T, N) float32 Table-2 distances of the picked scene points, and robot_nearest,
+    their (N,) t = 0 nearest robot points; none without a cache or when the robot points were subsampled (their
+    distances would differ on every visit).
 
     voxel_points (N_voxel, 3): the voxel-sampled cloud at t = 0; picked (N,) the clip's points among them.
     voxel_points and robot.positions (T, R, 3) are world positions: the clip's centring and
-    augmentation A = F · s · Rz leave distances unchanged up to the factor s, so the cached values of the
-    voxel-sampled cloud serve every crop and augmentation of it."""
+    augmentation A = F · s · Rz leave distances unchanged up to the factor s (and nearest points unchanged), so
+    the cached values of the voxel-sampled cloud serve every crop and augmentation of it. With every robot point
+    kept, their indices are the clip's own."""
     if cache is None or len(robot_index) != robot.num_points:
-        return None
-    distances = cache.distances(voxel_points, robot.positions)  # (T, N_voxel) float64
-    return (distances[:, picked] * scale).astype(np.float32)
+        return {}
+    distance, nearest = cache.queries(voxel_points, robot.positions)  # (T, N_voxel) float64, (N_voxel,)
+    return {"robot_distance": (distance[:, picked] * scale).astype(np.float32), "robot_nearest": nearest[picked]}

@@ -39,7 +39,7 @@ def _features(batch: PackedBatch, follow: bool | torch.Tensor = False) -> tuple[
     follow: True (compute robot_follow_displacements), its (sum N, 3H) result already computed, or False."""
     scene = scene_features(batch)
     if follow is True:
-        follow = robot_follow_displacements(batch)
+        follow = robot_follow_displacements(batch, batch.robot_nearest)
     if isinstance(follow, torch.Tensor):
         scene = torch.cat([scene, follow], dim=1)
     return scene, robot_features(batch)
@@ -90,6 +90,10 @@ def validate_batch(batch: PackedBatch, horizon: int) -> None:
         raise ValueError(
             f"gripper_openness: expected ({so.numel() - 1}, {T}), got {tuple(batch.gripper_openness.shape)}"
         )
+    for name, shape in (("robot_distance", (T, n)), ("robot_nearest", (n,))):  # precomputed by a data worker
+        value = getattr(batch, name)
+        if value is not None and tuple(value.shape) != shape:
+            raise ValueError(f"{name}: expected {shape}, got {tuple(value.shape)}")
     for name in ("scene_points", "scene_colors", "scene_normals", "robot_positions", "robot_normals",
                  "robot_openness", "gripper_openness", "scene_features"):  # fmt: skip
         value = getattr(batch, name)

@@ -35,6 +35,7 @@ def window_batch(batch: PackedBatch, start: int, scene_points: torch.Tensor, fra
         future_positions=None,
         visibility=None,
         robot_distance=None,  # precomputed for the clip's own scene points and frames, not this window's
+        robot_nearest=None,
     )
     if batch.future_positions is not None and start + frames <= T:
         sub.future_positions = batch.future_positions[start : start + frames - 1]
