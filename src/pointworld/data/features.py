@@ -148,19 +148,19 @@ def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None 
     points (d_0 ~ 0) from the rest. ModelConfig.robot_follow_features appends it to the scene features.
     """
     robot = batch.robot_positions.to(batch.scene_points.dtype)  # (T, sum R, 3)
-    s_off, r_off = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
-    out = batch.scene_points.new_empty((batch.scene_points.shape[0], 3 * (robot.shape[0] - 1)))
-    for b in range(len(s_off) - 1):
-        clip_robot = robot[:, r_off[b] : r_off[b + 1]]  # (T, R_b, 3)
-        if clip_robot.shape[1] == 0:
-            raise ValueError(f"robot_offsets: clip {b} has no robot points")
-        if nearest is None:
-            index = _nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], clip_robot[0])  # (N_b,)
-        else:
-            index = nearest[s_off[b] : s_off[b + 1]].to(robot.device)
-        moves = clip_robot[1:, index] - clip_robot[0, index][None]  # (H, N_b, 3)
-        out[s_off[b] : s_off[b + 1]] = moves.permute(1, 0, 2).reshape(moves.shape[1], -1)
-    return out
+    r_off = batch.robot_offsets.to(robot.device)
+    empty = torch.nonzero(r_off[1:] == r_off[:-1]).flatten().tolist()
+    if empty:
+        raise ValueError(f"robot_offsets: clip {empty[0]} has no robot points")
+    if nearest is None:
+        s_off, r_cpu = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
+        parts = [_nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], robot[0, r_cpu[b] : r_cpu[b + 1]])
+                 for b in range(len(s_off) - 1)]  # fmt: skip
+        nearest = torch.cat([p.to(robot.device) for p in parts])  # (sum N,) within each clip's robot points
+    # one gather for the whole batch, not one per clip: a planner's batch holds dozens of candidates
+    index = nearest.to(robot.device) + r_off[:-1][batch.scene_batch_index().to(robot.device)]  # into all robot points
+    moves = robot[1:, index] - robot[0, index][None]  # (H, sum N, 3)
+    return moves.permute(1, 0, 2).reshape(moves.shape[1], -1)
 
 
 def _nearest_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
