@@ -14,8 +14,9 @@ they were computed from, so a changed clip, camera choice, voxel size or robot s
 stale one. Files (`<digest>.npz`: `distance`, a (T, N) float64 array, and `nearest`, (N,) int64) are written
 atomically; one that does not read back whole, finite, of the expected shapes and with indices among the robot
 points is recomputed and replaced. Several processes (DataLoader workers, DDP ranks) may share a folder: two that
-compute the same entry write the same bytes. Entries of the earlier format (`<digest>.npy`, distances alone) are
-not read; they still count against the budget until the folder is deleted.
+compute the same entry write the same arrays (the zip headers' timestamps may differ), each atomically, so a reader
+sees one whole file. Entries of the earlier format (`<digest>.npy`, distances alone) are not read; they still count
+against the budget until the folder is deleted.
 """
 
 from __future__ import annotations
