@@ -71,6 +71,8 @@ def test_eval_and_loader_take_a_converted_checkpoint(tmp_path, capsys):
     assert out["model"] == "official" and out["num_clips"] == 2
     assert out["l2"] > out["baselines"]["zero_motion"]["l2"]  # random weights lose to standing still
     assert cli_main(["eval", "--checkpoint", str(conv), "--data", str(SHARD), "--baselines", "zero_motion"]) == 2
+    assert cli_main(["eval", "--checkpoint", str(conv), "--data", str(SHARD), "--threads", "2"]) == 2
+    assert "--threads: not available for a converted release checkpoint" in capsys.readouterr().err
 
 
 def test_evaluate_official_on_our_shards(tmp_path):

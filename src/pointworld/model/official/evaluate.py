@@ -99,11 +99,13 @@ def run_release_eval(args) -> int:
     from pointworld.reporting import emit
 
     given = {"--baselines": args.baselines, "--expert-checkpoint": args.expert_checkpoint,
-             "--filter-cache": args.filter_cache, "--window": args.window}  # fmt: skip
+             "--filter-cache": args.filter_cache, "--window": args.window,
+             "--threads": getattr(args, "threads", None)}  # fmt: skip
     unsupported = [flag for flag, value in given.items() if value]
     if unsupported:
         raise ValueError(f"{', '.join(unsupported)}: not available for a converted release checkpoint (zero_motion "
-                         "is always reported beside it)")  # fmt: skip
+                         "is always reported beside it; its clips are forwarded one at a time, on torch's own "
+                         "threads)")  # fmt: skip
     num_cameras = args.num_cameras if isinstance(args.num_cameras, int) else None
     device = args.device or "cpu"
     precision = getattr(args, "precision", "fp32")
