@@ -8,6 +8,9 @@ Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python be
         [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
         [--dynamics-threads 1 2] [--out FILE]
 
+learned_dynamics puts each K in one forward; learned_dynamics_planner_batches times the K > batch-size cases as
+`plan run` forwards them, in batches of the profile's batch size (16), on the first --dynamics-threads value.
+
 --dynamics-threads: the learned dynamics' forwarding threads (pointworld.parallel; `plan run --threads`), each
 value measured in turn in the same run; the rates and the full plan are reported per value, and the profile
 estimates use the first.
@@ -47,9 +50,11 @@ def _candidates(env, cfg, K: int, seed: int = 0):
     return offsets_to_candidates(basis.offsets(controls), env.tcp_pose(), env.openness(), cfg)
 
 
-def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int = 1) -> dict:
-    """Candidate-windows per second of the learned dynamics with K candidates per call, on `threads` threads."""
-    dyn = model_dynamics(world_model, batch_size=K, threads=threads)
+def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int = 1,
+                batch_size: int | None = None) -> dict:  # fmt: skip
+    """Candidate-windows per second of the learned dynamics with K candidates per call, on `threads` threads, in
+    forwards of `batch_size` candidates (default K: all in one forward)."""
+    dyn = model_dynamics(world_model, batch_size=batch_size or K, threads=threads)
     cands = _candidates(env, cfg, K).window(0, world_model.horizon)
     dyn(scene, cands.select(slice(0, 1)))  # warm-up
     times, cpu = [], []
@@ -60,7 +65,7 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int
         cpu.append(time.process_time() - cpu_tic)
     best = min(times)
     # process CPU time too: on a shared machine the wall time also measures the neighbours
-    return {"K": K, "dynamics_threads": threads,
+    return {"K": K, "dynamics_threads": threads, "batch_size": batch_size or K,
             "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
             "candidates_per_cpu_s": K / min(cpu), "repeats": repeats}
 
@@ -145,6 +150,12 @@ def main() -> None:
     all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 64 else 2, n)
                  for n in args.dynamics_threads for K in args.ks]  # fmt: skip
     result["learned_dynamics"] = all_rates
+    # what `plan run` does with K samples: forwards of the profile's batch size (one forward of 256 candidates is
+    # slower per candidate than sixteen of 16 on a CPU: its gathers and scatters leave the caches)
+    result["learned_dynamics_planner_batches"] = [
+        window_rate(world_model, prepared.scene, env, cfg, K, 2, args.dynamics_threads[0], cfg.batch_size)
+        for K in args.ks if K > cfg.batch_size
+    ]  # fmt: skip
     result["robot_distance_features"] = robot_feature_time(prepared.scene, env, cfg, 16, world_model.horizon)
     plans = [measured_plan(world_model, prepared, env, cfg, n, args.measure_profile) for n in args.dynamics_threads]
     result["measured_plan"], result["measured_plan_by_threads"] = plans[0][0], [row for row, _ in plans]
