@@ -6,7 +6,7 @@ JSON object (and writes it to --out when given).
 
 Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/plan.py \
         [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
-        [--dynamics-threads 1 2] [--out FILE]
+        [--dynamics-threads 1 2] [--precision fp32|bf16|auto] [--out FILE]
 
 learned_dynamics puts each K in one forward; learned_dynamics_planner_batches times the K > batch-size cases as
 `plan run` forwards them, in batches of the profile's batch size (16), on the first --dynamics-threads value.
@@ -130,6 +130,9 @@ def main() -> None:
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 16, 64, 256])
     parser.add_argument("--measure-profile", default="bench", help="profile planned in full with the model")
     parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
+                        help="the model's arithmetic (default fp32; bf16 needs AMX or AVX-512 BF16, auto picks it "
+                        "where present), as `plan run --precision`")  # fmt: skip
     parser.add_argument("--threads", type=int, default=1, help="torch threads of this process")
     parser.add_argument("--dynamics-threads", type=int, nargs="+", default=[1],
                         help="forwarding threads of the learned dynamics, each measured (default 1)")
@@ -139,11 +142,12 @@ def main() -> None:
     env = make_env(args.family, 0, args.index)
     task = default_task(args.family, 0, args.index)
     prepared = prepare(env, task)
-    world_model, checkpoint = load_planning_model(args.checkpoint)
+    world_model, checkpoint = load_planning_model(args.checkpoint, args.precision)
     cfg = mppi_profile(args.measure_profile)
     result = {
         "family": args.family, "index": args.index, "threads": args.threads,
         "dynamics_threads": args.dynamics_threads, "checkpoint": str(checkpoint),
+        "precision": getattr(world_model, "precision", "fp32"),
         "num_scene_points": prepared.scene.num_points, "num_robot_points": 500,
         "window": world_model.horizon,
     }  # fmt: skip
@@ -194,4 +198,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as e:  # a bad flag or a CPU without bf16: the reason, not a traceback
+        raise SystemExit(f"benchmarks/plan.py: {e}") from None
