@@ -22,11 +22,12 @@ readers accept old (plain) and new (compact) records alike.
 
 from __future__ import annotations
 
-import io
 import struct
 import zlib
 
 import numpy as np
+
+from pointworld.data.npy import npy_header
 
 MAGIC = b"PWC1"
 SUFFIX = ".z"  # member name suffix of a compact member: '<field>.npy.z'
@@ -36,19 +37,6 @@ ZLIB_LEVEL = 6  # zlib's default: level 9 saves ~1 % more here at ~3x the encode
 MIN_COMPACT_BYTES = 256  # smaller members stay plain: the payload header would eat the gain
 
 
-def _npy_header(data: bytes) -> tuple[int, tuple[int, ...], bool, np.dtype]:
-    """(header length, shape, fortran_order, dtype) of .npy bytes."""
-    f = io.BytesIO(data)
-    major, _ = np.lib.format.read_magic(f)
-    if major == 1:
-        shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
-    elif major == 2:
-        shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
-    else:
-        raise ValueError(f"unsupported .npy version {major}")
-    return f.tell(), shape, fortran, dtype
-
-
 def _xor_shuffle_ok(shape: tuple[int, ...], fortran: bool, dtype: np.dtype) -> bool:
     return dtype == np.dtype("<f4") and not fortran and len(shape) >= 2 and shape[0] >= 1
 
@@ -56,7 +44,7 @@ def _xor_shuffle_ok(shape: tuple[int, ...], fortran: bool, dtype: np.dtype) -> b
 def encode_member(data: bytes) -> bytes:
     """Compact payload of one member's bytes (method 1 for 2D+ little-endian float32 .npy, else method 0)."""
     try:
-        header_len, shape, fortran, dtype = _npy_header(data)
+        header_len, shape, fortran, dtype = npy_header(data)
     except ValueError:
         header_len = -1
     if header_len > 0 and _xor_shuffle_ok(shape, fortran, dtype):
@@ -80,7 +68,7 @@ def decode_member(payload: bytes, name: str = "member") -> bytes:
         if method == METHOD_XOR_SHUFFLE:
             (header_len,) = struct.unpack_from("<I", payload, 5)
             header = payload[9 : 9 + header_len]
-            _, shape, fortran, dtype = _npy_header(header)
+            _, shape, fortran, dtype = npy_header(header)
             if not _xor_shuffle_ok(shape, fortran, dtype):
                 raise ValueError("the stored header is not a 2D+ little-endian float32 array")
             planes = np.frombuffer(zlib.decompress(payload[9 + header_len :]), dtype=np.uint8)

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from pointworld.atomic import atomic_open
+from pointworld.data.npy import load_npy
 from pointworld.errors import CorruptFileError, reading
 from pointworld.types import CameraFlows, CameraIntrinsics, RawClip, RGBDView, RobotTrajectory
 
@@ -134,7 +135,7 @@ class OfficialClip:
 
 def _load_npy(data: bytes, where: str) -> np.ndarray:
     try:
-        return np.load(io.BytesIO(data), allow_pickle=False)
+        return load_npy(data)
     except ValueError as exc:
         raise ValueError(f"{where}: not a plain .npy array ({exc})") from None
 

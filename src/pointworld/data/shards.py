@@ -68,6 +68,7 @@ import numpy as np
 
 from pointworld.atomic import atomic_open, atomic_write_text
 from pointworld.data.flow_codec import compact_fields, expand_fields
+from pointworld.data.npy import load_npy
 from pointworld.errors import CorruptFileError
 from pointworld.types import (
     CameraFlows,
@@ -268,7 +269,7 @@ class _Record:
         """Load `key` and check its shape (None = any size) and dtype kind (a string of numpy kinds)."""
         data = self.raw(key)
         try:
-            value = np.load(io.BytesIO(data), allow_pickle=False)
+            value = load_npy(data)
         except Exception as exc:  # numpy raises many types on garbage bytes; the boundary names them all
             problem = f"{type(exc).__name__}: {exc}"
             raise ValueError(f"{self.where}: {key} is not a valid .npy array ({problem})") from None
