@@ -79,8 +79,17 @@ def test_pack_candidates_equals_collate_clips(rng):
         torch.testing.assert_close(getattr(packed, name), getattr(ref, name), rtol=0, atol=0, msg=name)
 
 
-@pytest.mark.skipif(not HAS_BF16, reason="CPU without AMX / AVX-512 BF16")
-def test_world_model_bf16_predictions_are_float32_and_close_to_fp32(rng):
+@pytest.fixture
+def bf16_anywhere(monkeypatch):
+    """bf16 also where the CPU only emulates it (slower, the same rounding): the bf16 code paths are tested on every
+    machine, CI's too, not only on one with AMX / AVX-512 BF16."""
+    import pointworld.model.precision as precision
+
+    if not HAS_BF16:
+        monkeypatch.setattr(precision, "bf16_support", lambda *a, **k: (True, "emulated for the test"))
+
+
+def test_world_model_bf16_predictions_are_float32_and_close_to_fp32(rng, bf16_anywhere):
     m = small_model()
     clip = random_flow_clip(rng, num_points=300, num_robot=20, horizon=3)
     batch = collate_clips([clip])
@@ -94,7 +103,6 @@ def test_world_model_bf16_predictions_are_float32_and_close_to_fp32(rng):
     torch.testing.assert_close(v16, v32, rtol=0.05, atol=0.05)
 
 
-@pytest.mark.skipif(not HAS_BF16, reason="CPU without AMX / AVX-512 BF16")
 def test_bf16_training_step_gives_float32_gradients_close_to_fp32(rng):
     m = small_model().train()
     batch = collate_clips([random_flow_clip(rng, num_points=300, num_robot=20, horizon=3)])
