@@ -233,3 +233,20 @@ def test_train_takes_one_data_worker_by_default_where_it_may_use_two_cpus(monkey
     assert build_parser().parse_args([*argv, "--workers", "0"]).workers == 0
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
     assert build_parser().parse_args(argv).workers == 0  # one CPU: a worker would only compete with the step
+
+
+def test_train_and_eval_in_bf16_from_the_cli(shard_dir, tmp_path, capsys, monkeypatch):
+    """--precision bf16 through train and eval (bf16 emulated where the CPU lacks AMX / AVX-512 BF16, so this runs
+    on every machine): finite losses and metrics, the run records its precision, and eval says what it ran."""
+    import pointworld.model.precision as precision
+
+    monkeypatch.setattr(precision, "bf16_support", lambda *a, **k: (True, "emulated for the test"))
+    run = tmp_path / "run"
+    assert main(["train", "--preset", "tiny", "--data", str(shard_dir), "--out", str(run), "--steps", "2",
+                 "--batch-size", "2", "--max-scene-points", "40", "--precision", "bf16", "--no-progress",
+                 "--json"]) == 0  # fmt: skip
+    summary = json.loads(capsys.readouterr().out)
+    assert np.isfinite(summary["final_loss"]) and summary["train_config"]["precision"] == "bf16"
+    assert main(["eval", "--checkpoint", str(run), "--data", str(shard_dir), "--precision", "bf16", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["precision"] == "bf16" and np.isfinite(result["l2"])
