@@ -11,8 +11,8 @@ CPU seconds, one thread unless --threads). The evaluation metrics of both precis
 
 --emulated: also on a CPU without AMX / AVX-512 BF16, where torch emulates bf16. The arithmetic is the same (bf16
 inputs and outputs of every GEMM, float32 accumulation), so the distances are the ones a bf16 CPU gives, but the
-GEMMs run ~300x slower (a 2048^3 one: 68 s against 0.21 s in float32 on a Zen 1), so the timings and the speed-up
-are then meaningless (the JSON says so).
+GEMMs run up to ~300x slower (a 2048^3 one: 68 s against 0.21 s in float32 on a Zen 1; the shipped model's forward
+~7x), so the timings and the speed-up are then meaningless (the JSON says so).
 """
 
 from __future__ import annotations
