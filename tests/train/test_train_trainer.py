@@ -154,9 +154,13 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
         Trainer(cfg, out, _mixed_source(), model_cfg=MODEL, progress=False, device="cpu").run()
     finally:
         torch.distributed.destroy_process_group()
-    # Trained and shut down cleanly: leave without the interpreter's teardown, where gloo's threads once aborted
-    # a worker ("terminate called without an active exception", SIGABRT) after its run had finished. A failure
-    # above still raises, and the parent compares what the run wrote.
+    _leave_without_teardown()
+
+
+def _leave_without_teardown() -> None:
+    """A DDP worker that trained and shut down cleanly leaves without the interpreter's teardown, where gloo's
+    threads sometimes abort it ("terminate called without an active exception", SIGABRT) after its run has
+    finished. A failure before this still raises, and the parent compares what the run wrote."""
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)
@@ -284,6 +288,7 @@ def _ddp_pointworld_worker(rank: int, world: int, port: int, out: str) -> None:
         Trainer(_PW_CFG, out, _mixed_source(), model_cfg=ModelConfig(**_PW), progress=False, device="cpu").run()
     finally:
         torch.distributed.destroy_process_group()
+    _leave_without_teardown()
 
 
 _PW_CFG = _cfg(model="pointworld", steps=2, batch_size=4, domain_weights=(), normalization_clips=4)
