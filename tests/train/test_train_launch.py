@@ -108,3 +108,27 @@ def test_killing_the_launcher_stops_the_training_it_started(shard_dir, tmp_path)
     finally:
         for pid in _processes_naming(str(run)):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_training_leaves_its_process_group(shard_dir, tmp_path, monkeypatch, capsys):
+    """run_train leaves the group it joined (shutdown_distributed), so no gloo thread outlives it into the
+    interpreter's teardown; here a one-process gloo group stands in for torchrun's."""
+    import socket
+
+    import torch.distributed as dist
+
+    from pointworld.train.distributed import shutdown_distributed
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
+    monkeypatch.setenv("MASTER_PORT", str(port))
+    dist.init_process_group("gloo", rank=0, world_size=1)
+    try:
+        assert main(_argv(shard_dir, tmp_path / "run", 1)) == 0
+        assert not dist.is_initialized()
+    finally:
+        shutdown_distributed()  # a no-op now; it leaves the group if the run above did not
+    shutdown_distributed()
+    capsys.readouterr()

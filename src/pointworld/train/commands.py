@@ -29,6 +29,7 @@ from pointworld.reporting import emit
 
 if TYPE_CHECKING:  # the parser is built without scipy and torch (tests/test_cli.py)
     from pointworld.data.distance_cache import DistanceCache
+    from pointworld.train.distributed import DistInfo
 
 
 def default_workers() -> int:
@@ -233,11 +234,20 @@ def run_train(args: argparse.Namespace) -> int:
                 raise FileNotFoundError(f"--data: no such folder {d}")
         _check_gpus_for(args.processes, args.device)
         return launch_local(args.argv, args.processes)
-    from pointworld.train.distributed import init_distributed
-    from pointworld.train.trainer import Trainer
+    from pointworld.train.distributed import init_distributed, shutdown_distributed
 
     cfg = _config(args)
     info = init_distributed(args.device)  # before the datasets, so they see their rank
+    try:
+        return _run_trainer(args, cfg, info)
+    finally:  # before the interpreter's teardown, where gloo's threads holding tensors can abort the process
+        shutdown_distributed()
+
+
+def _run_trainer(args: argparse.Namespace, cfg: TrainConfig, info: DistInfo) -> int:
+    """The training of one process of `pointworld train` (all of it, or its rank under torchrun)."""
+    from pointworld.train.trainer import Trainer
+
     preprocess = run_preprocess_config(dataclasses.asdict(cfg))
     cache = _distance_cache(cfg, args.out)
     sources = [

@@ -56,6 +56,15 @@ def init_distributed(device: str | None = None) -> DistInfo:
     return DistInfo(rank=rank, world_size=world, local_rank=local_rank, device=dev)
 
 
+def shutdown_distributed() -> None:
+    """Leave the process group, if one was joined (a no-op otherwise). A process that exits without it can abort
+    in the interpreter's teardown: gloo's worker threads still hold tensors whose release then needs the GIL of an
+    interpreter being torn down (SIGABRT, "terminate called without an active exception"), which torchrun reports
+    as a failed run after the training had finished."""
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
 def barrier() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.barrier()
