@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -110,25 +111,39 @@ def test_killing_the_launcher_stops_the_training_it_started(shard_dir, tmp_path)
             os.kill(pid, signal.SIGKILL)
 
 
-def test_a_training_leaves_its_process_group(shard_dir, tmp_path, monkeypatch, capsys):
-    """run_train leaves the group it joined (shutdown_distributed), so no gloo thread outlives it into the
-    interpreter's teardown; here a one-process gloo group stands in for torchrun's."""
+def test_a_training_leaves_the_process_group_it_joined(shard_dir, tmp_path, monkeypatch, capsys):
+    """run_train leaves the group its init_distributed joined (as under torchrun), so no gloo thread outlives it
+    into the interpreter's teardown; a group its caller had joined before stays the caller's. One-process gloo
+    groups stand in for torchrun's."""
     import socket
 
     import torch.distributed as dist
 
-    from pointworld.train.distributed import shutdown_distributed
+    import pointworld.train.distributed as distributed
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    def free_port() -> str:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return str(s.getsockname()[1])
+
     monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
-    monkeypatch.setenv("MASTER_PORT", str(port))
-    dist.init_process_group("gloo", rank=0, world_size=1)
+    init = distributed.init_distributed
+
+    def joining(device=None):  # what init_distributed does under torchrun, in one process
+        monkeypatch.setenv("MASTER_PORT", free_port())
+        dist.init_process_group("gloo", rank=0, world_size=1)
+        return dataclasses.replace(init(device), joined=True)
+
     try:
+        monkeypatch.setattr(distributed, "init_distributed", joining)
         assert main(_argv(shard_dir, tmp_path / "run", 1)) == 0
         assert not dist.is_initialized()
+        monkeypatch.setattr(distributed, "init_distributed", init)
+        monkeypatch.setenv("MASTER_PORT", free_port())
+        dist.init_process_group("gloo", rank=0, world_size=1)  # the caller's own group
+        assert main(_argv(shard_dir, tmp_path / "run2", 1)) == 0
+        assert dist.is_initialized()
     finally:
-        shutdown_distributed()  # a no-op now; it leaves the group if the run above did not
-    shutdown_distributed()
+        distributed.shutdown_distributed()
+    assert not dist.is_initialized()
     capsys.readouterr()

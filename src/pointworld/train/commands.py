@@ -241,7 +241,8 @@ def run_train(args: argparse.Namespace) -> int:
     try:
         return _run_trainer(args, cfg, info)
     finally:  # before the interpreter's teardown, where gloo's threads holding tensors can abort the process
-        shutdown_distributed()
+        if info.joined:  # a group the caller had joined before is the caller's to leave
+            shutdown_distributed()
 
 
 def _run_trainer(args: argparse.Namespace, cfg: TrainConfig, info: DistInfo) -> int:

@@ -16,12 +16,14 @@ import torch.distributed as dist
 
 @dataclass(frozen=True)
 class DistInfo:
-    """This process's place in the job: rank in [0, world_size), local_rank on its node, device."""
+    """This process's place in the job: rank in [0, world_size), local_rank on its node, device; joined: whether
+    init_distributed joined the process group (then shutdown_distributed leaves it), not a caller before it."""
 
     rank: int
     world_size: int
     local_rank: int
     device: torch.device
+    joined: bool = False
 
     @property
     def is_main(self) -> bool:
@@ -42,7 +44,8 @@ def init_distributed(device: str | None = None) -> DistInfo:
         raise ValueError("device: CUDA was requested but is not available")
     world = int(os.environ.get("WORLD_SIZE", "1"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    if world > 1 and not dist.is_initialized():
+    joined = world > 1 and not dist.is_initialized()
+    if joined:
         dist.init_process_group(backend="nccl" if use_cuda else "gloo")
     if dist.is_initialized():
         rank, world = dist.get_rank(), dist.get_world_size()
@@ -53,11 +56,11 @@ def init_distributed(device: str | None = None) -> DistInfo:
         dev = torch.device("cuda", local_rank)
     else:
         dev = torch.device("cpu")
-    return DistInfo(rank=rank, world_size=world, local_rank=local_rank, device=dev)
+    return DistInfo(rank=rank, world_size=world, local_rank=local_rank, device=dev, joined=joined)
 
 
 def shutdown_distributed() -> None:
-    """Leave the process group, if one was joined (a no-op otherwise). A process that exits without it can abort
+    """Leave the process group, if there is one (a no-op otherwise). A process that exits without it can abort
     in the interpreter's teardown: gloo's worker threads still hold tensors whose release then needs the GIL of an
     interpreter being torn down (SIGABRT, "terminate called without an active exception"), which torchrun reports
     as a failed run after the training had finished."""
