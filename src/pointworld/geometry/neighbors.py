@@ -135,14 +135,14 @@ def nearest_robot_points_packed(
     return distance, torch.from_numpy(first)
 
 
-def same_start(scene, scene_offsets: list[int], robot, robot_offsets: list[int], b: int) -> bool:
+def same_start(scene: np.ndarray, scene_offsets: list[int], robot: np.ndarray, robot_offsets: list[int],
+               b: int) -> bool:  # fmt: skip
     """Whether packed clip b (b > 0) has clip b - 1's scene points and step-0 robot points, value for value.
 
-    scene: (sum N, 3) and robot: (T, sum R, 3), numpy arrays or torch tensors; *_offsets: (B + 1) lists.
+    scene: (sum N, 3) and robot: (T, sum R, 3) arrays; *_offsets: (B + 1) lists.
     """
     s0, s1, s2 = scene_offsets[b - 1 : b + 2]
     r0, r1, r2 = robot_offsets[b - 1 : b + 2]
     if s1 - s0 != s2 - s1 or r1 - r0 != r2 - r1:
         return False
-    equal = torch.equal if isinstance(scene, torch.Tensor) else np.array_equal
-    return bool(equal(robot[0, r0:r1], robot[0, r1:r2]) and equal(scene[s0:s1], scene[s1:s2]))
+    return np.array_equal(robot[0, r0:r1], robot[0, r1:r2]) and np.array_equal(scene[s0:s1], scene[s1:s2])

@@ -37,9 +37,10 @@ def _features(batch: PackedBatch, follow: bool | torch.Tensor = False) -> tuple[
     """Table 2 features: (sum N, 9 + 2T [+ 3H with `follow`]) scene, (T, sum R, 17) robot.
 
     follow: True (compute robot_follow_displacements), its (sum N, 3H) result already computed, or False."""
+    if follow is True:  # the distances and the follow indices from the same kd-tree queries
+        batch, nearest = robot_queries(batch)
+        follow = robot_follow_displacements(batch, nearest)
     scene = scene_features(batch)
-    if follow is True:
-        follow = robot_follow_displacements(batch, batch.robot_nearest)
     if isinstance(follow, torch.Tensor):
         scene = torch.cat([scene, follow], dim=1)
     return scene, robot_features(batch)
