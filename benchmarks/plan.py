@@ -8,8 +8,10 @@ Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python be
         [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
         [--dynamics-threads 1 2] [--precision fp32|bf16|auto] [--out FILE]
 
-learned_dynamics puts each K in one forward; learned_dynamics_planner_batches times the K > batch-size cases as
-`plan run` forwards them, in batches of the profile's batch size (16), on the first --dynamics-threads value.
+Each rate also gives the process's peak resident memory after it (peak_rss_mb; the Ks run in growing order, and
+peak_rss_mb_before_calls is the level before the first). learned_dynamics puts each K in one forward;
+learned_dynamics_planner_batches times the K > batch-size cases as `plan run` forwards them, in batches of the
+profile's batch size (16), on the first --dynamics-threads value.
 
 --dynamics-threads: the learned dynamics' forwarding threads (pointworld.parallel; `plan run --threads`), each
 value measured in turn in the same run; the rates and the full plan are reported per value, and the profile
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import time
 from pathlib import Path
 
@@ -65,9 +68,11 @@ def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int
         cpu.append(time.process_time() - cpu_tic)
     best = min(times)
     # process CPU time too: on a shared machine the wall time also measures the neighbours
+    # the process's peak resident memory so far: the cases run by growing K, so its rise is what a larger call costs
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"K": K, "dynamics_threads": threads, "batch_size": batch_size or K,
             "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
-            "candidates_per_cpu_s": K / min(cpu), "repeats": repeats}
+            "candidates_per_cpu_s": K / min(cpu), "repeats": repeats, "peak_rss_mb": peak_mb}
 
 
 def robot_feature_time(scene, env, cfg, K: int, horizon: int, repeats: int = 5) -> dict:
@@ -151,14 +156,16 @@ def main() -> None:
         "num_scene_points": prepared.scene.num_points, "num_robot_points": 500,
         "window": world_model.horizon,
     }  # fmt: skip
+    ks = sorted(set(args.ks))  # growing, so each case's peak_rss_mb shows what its K adds
+    result["peak_rss_mb_before_calls"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 64 else 2, n)
-                 for n in args.dynamics_threads for K in args.ks]  # fmt: skip
+                 for n in args.dynamics_threads for K in ks]  # fmt: skip
     result["learned_dynamics"] = all_rates
     # what `plan run` does with K samples: forwards of the profile's batch size (one forward of 256 candidates is
     # slower per candidate than sixteen of 16 on a CPU: its gathers and scatters leave the caches)
     result["learned_dynamics_planner_batches"] = [
         window_rate(world_model, prepared.scene, env, cfg, K, 2, args.dynamics_threads[0], cfg.batch_size)
-        for K in args.ks if K > cfg.batch_size
+        for K in ks if K > cfg.batch_size
     ]  # fmt: skip
     result["robot_distance_features"] = robot_feature_time(prepared.scene, env, cfg, 16, world_model.horizon)
     plans = [measured_plan(world_model, prepared, env, cfg, n, args.measure_profile) for n in args.dynamics_threads]
