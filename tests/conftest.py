@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import socket
 
 import numpy as np
 import pytest
@@ -166,3 +167,10 @@ def write_random_shards(out, seed: int, count: int, **clip_kw):
         for i in range(count):
             writer.write(random_raw_clip(rng, f"clip{i}", **clip_kw))
     return out
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for a process group's MASTER_PORT)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

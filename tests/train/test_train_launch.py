@@ -18,7 +18,7 @@ import torch
 
 from pointworld.cli import main
 from pointworld.train.launch import torchrun_command, without_processes_flag
-from tests.conftest import write_random_shards
+from tests.conftest import free_port, write_random_shards
 
 
 @pytest.fixture(scope="module")
@@ -115,22 +115,15 @@ def test_a_training_leaves_the_process_group_it_joined(shard_dir, tmp_path, monk
     """run_train leaves the group its init_distributed joined (as under torchrun), so no gloo thread outlives it
     into the interpreter's teardown; a group its caller had joined before stays the caller's. One-process gloo
     groups stand in for torchrun's."""
-    import socket
-
     import torch.distributed as dist
 
     import pointworld.train.distributed as distributed
-
-    def free_port() -> str:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return str(s.getsockname()[1])
 
     monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
     init = distributed.init_distributed
 
     def joining(device=None):  # what init_distributed does under torchrun, in one process
-        monkeypatch.setenv("MASTER_PORT", free_port())
+        monkeypatch.setenv("MASTER_PORT", str(free_port()))
         dist.init_process_group("gloo", rank=0, world_size=1)
         return dataclasses.replace(init(device), joined=True)
 
@@ -139,7 +132,7 @@ def test_a_training_leaves_the_process_group_it_joined(shard_dir, tmp_path, monk
         assert main(_argv(shard_dir, tmp_path / "run", 1)) == 0
         assert not dist.is_initialized()
         monkeypatch.setattr(distributed, "init_distributed", init)
-        monkeypatch.setenv("MASTER_PORT", free_port())
+        monkeypatch.setenv("MASTER_PORT", str(free_port()))
         dist.init_process_group("gloo", rank=0, world_size=1)  # the caller's own group
         assert main(_argv(shard_dir, tmp_path / "run2", 1)) == 0
         assert dist.is_initialized()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import os
-import socket
 import sys
 
 import numpy as np
@@ -20,7 +19,7 @@ from pointworld.train.data import ClipListDataset, worker_clip
 from pointworld.train.schedule import learning_rate
 from pointworld.train.trainer import Trainer
 from pointworld.types import CameraIntrinsics, RGBDView
-from tests.conftest import random_flow_clip
+from tests.conftest import free_port, random_flow_clip
 
 MODEL = GBNDConfig(hidden=16, rounds=2, k_scene=4, k_robot=4, robot_points_per_step=8, horizon=3)
 
@@ -139,12 +138,6 @@ def _mixed_source():
     return [ClipListDataset([clips[i] for i in (0, 3, 1, 4, 2, 5)], seed=3)]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
                       LOCAL_RANK=str(rank))
@@ -172,7 +165,7 @@ def test_two_process_ddp_equals_one_process(tmp_path):
     single = Trainer(_cfg(steps=3, batch_size=4, domain_weights=()), tmp_path / "one", _mixed_source(),
                      model_cfg=MODEL, progress=False, device="cpu")
     single.run()
-    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path / "two")), nprocs=2, join=True)
+    mp.spawn(_ddp_worker, args=(2, free_port(), str(tmp_path / "two")), nprocs=2, join=True)
     a, b = _params(tmp_path / "one" / "model.safetensors"), _params(tmp_path / "two" / "model.safetensors")
     for k in a:
         torch.testing.assert_close(a[k], b[k], atol=1e-6, rtol=1e-5)
@@ -302,7 +295,7 @@ def test_two_process_pointworld_training_equals_one_process(tmp_path):
     assert ModelConfig(**_PW).shuffle_orders
     Trainer(_PW_CFG, tmp_path / "one", _mixed_source(), model_cfg=ModelConfig(**_PW), progress=False,
             device="cpu").run()
-    mp.spawn(_ddp_pointworld_worker, args=(2, _free_port(), str(tmp_path / "two")), nprocs=2, join=True)
+    mp.spawn(_ddp_pointworld_worker, args=(2, free_port(), str(tmp_path / "two")), nprocs=2, join=True)
     a, b = _params(tmp_path / "one" / "model.safetensors"), _params(tmp_path / "two" / "model.safetensors")
     assert not torch.equal(a["scene_std"], torch.ones_like(a["scene_std"]))
     # atol 1e-5: attention key biases get zero gradient up to float noise, which Adam's normalised step
