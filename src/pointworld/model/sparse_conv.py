@@ -241,26 +241,25 @@ class _SubMConvFunction(torch.autograd.Function):
         # empty, not zeros: every slice is written below (a fresh zero fill of a 27 x 512 x 512 gradient is
         # a measurable part of a backward)
         grad_w = torch.empty(w.shape, dtype=torch.promote_types(weight_dtype, torch.float32), device=w.device)
-        grad_w[CENTRE] = torch.mm(x.t(), g)
+        _mm_into(grad_w[CENTRE], x.t(), g)
         grad_x = torch.mm(g, w[CENTRE].t()).to(torch.promote_types(feat_dtype, torch.float32))  # (N, C_in)
         if not nbr.src.numel():
             grad_w[torch.arange(27, device=w.device) != CENTRE] = 0
         else:
             g_rows = g if nbr.one_point_per_voxel else _voxel_sum(g, nbr)  # (R, C_out) grad at each dst row
-            grad_rows = torch.zeros(rows.shape, dtype=grad_x.dtype, device=x.device)
+            # one point per voxel: the rows are the points, so the pair terms add straight onto the centre term
+            grad_rows = grad_x if nbr.one_point_per_voxel else grad_x.new_zeros(rows.shape)
             b = nbr.bounds
             for k in range(27):  # offset by offset, as the forward (cache-sized temporaries)
                 s, e = b[k], b[k + 1]
                 if e > s:
                     g_k = g_rows.index_select(0, nbr.dst[s:e])  # (P_k, C_out)
                     x_k = rows.index_select(0, nbr.src[s:e])  # (P_k, C_in) regathered: cheaper than keeping it
-                    grad_w[k] = torch.mm(x_k.t(), g_k)
+                    _mm_into(grad_w[k], x_k.t(), g_k)
                     grad_rows.index_add_(0, nbr.src[s:e], torch.mm(g_k, w[k].t()).to(grad_rows.dtype))
                 elif k != CENTRE:
                     grad_w[k].zero_()
-            if nbr.one_point_per_voxel:
-                grad_x += grad_rows
-            else:  # d mean / d x_j = 1 / count of j's voxel
+            if not nbr.one_point_per_voxel:  # d mean / d x_j = 1 / count of j's voxel
                 grad_x += (grad_rows / nbr.voxel_count.to(grad_rows.dtype)).index_select(0, nbr.point_voxel)
         grad_b = grad_out.sum(0) if ctx.has_bias else None
         return grad_x.to(feat_dtype), grad_w.to(weight_dtype), grad_b, None, None
@@ -316,6 +315,15 @@ class _SubMConvTableFunction(torch.autograd.Function):
             grad_x += (grad_rows / nbr.voxel_count.to(grad_rows.dtype)).index_select(0, nbr.point_voxel)
         grad_b = grad_out.sum(0) if ctx.has_bias else None
         return grad_x.to(feat_dtype), grad_w.to(weight_dtype), grad_b, None, None
+
+
+def _mm_into(out: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> None:
+    """out[:] = a @ b; straight into `out` where the dtypes agree (no product temporary and copy: copying the
+    256- and 512-wide weight gradients was 2.5 % of a PTv3 default-config forward + backward at 3k points)."""
+    if out.dtype == a.dtype:
+        torch.mm(a, b, out=out)
+    else:
+        out.copy_(torch.mm(a, b))
 
 
 def _zero_row(rows: torch.Tensor) -> torch.Tensor:
