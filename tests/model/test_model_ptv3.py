@@ -86,3 +86,30 @@ def test_pooled_parents_are_the_ranks_of_the_distinct_cells():
         shift = stride.bit_length() - 1
         _, want = torch.unique(fine.codes[0] >> (3 * shift), sorted=True, return_inverse=True)
         assert torch.equal(coarse.parent, want)
+
+
+def test_backbone_out_rows_gives_the_first_rows_and_runs_the_last_mlp_on_them_only():
+    cfg = ModelConfig(enc_depths=(1, 1), enc_channels=(8, 16), enc_heads=(2, 2), enc_strides=(1, 2),
+                      enc_patch_size=(16, 16), dec_depths=(2,), dec_channels=(8,), dec_heads=(2,),
+                      dec_patch_size=(16,), drop_path=0.0)  # fmt: skip
+    torch.manual_seed(3)
+    net = PointTransformerV3(cfg).train()
+    grid = torch.randint(0, 12, (150, 3))
+    batch = (torch.arange(150) >= 90).long()  # two clips, 90 and 60 points
+    level = level_of(grid, batch, 2)
+    feat = torch.randn(150, 8, requires_grad=True)
+    seen = []
+    hook = net.dec_blocks[0][-1].fc1.register_forward_hook(lambda m, i, o: seen.append(i[0].shape[0]))
+    torch.manual_seed(4)  # training mode shuffles the serialization orders: the same shuffle for both
+    full = net(feat, level)
+    torch.manual_seed(4)
+    part = net(feat, level, out_rows=70)
+    hook.remove()
+    assert seen == [150, 70]  # the last block's MLP: every row, then the 70 wanted
+    assert part.shape == (70, 8)
+    torch.testing.assert_close(part, full[:70])
+    # the other 80 rows still shape the first 70 (keys and values of the attention, the conv's neighbours)
+    (g_full,) = torch.autograd.grad(full[:70].square().sum(), feat)
+    (g_part,) = torch.autograd.grad(part.square().sum(), feat)
+    torch.testing.assert_close(g_part, g_full)
+    assert bool(g_part[70:].abs().sum() > 0)

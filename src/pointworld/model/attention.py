@@ -84,7 +84,8 @@ class SerializedAttention(nn.Module):
         self.qkv = nn.Linear(channels, 3 * channels, bias=qkv_bias)
         self.proj = nn.Linear(channels, channels)
 
-    def forward(self, feat: torch.Tensor, patches: Patches) -> torch.Tensor:
+    def forward(self, feat: torch.Tensor, patches: Patches, out_rows: int | None = None) -> torch.Tensor:
+        """(N, C) -> (N, C), or (out_rows, C): only the first out_rows points' outputs are projected."""
         h, c = self.num_heads, self.channels
         num_patches, P = patches.gather.shape
         qkv = self.qkv(feat).index_select(0, patches.gather.view(-1))  # (Np P, 3C)
@@ -96,4 +97,5 @@ class SerializedAttention(nn.Module):
         with torch.autocast("cpu", enabled=False) if fp32 else contextlib.nullcontext():
             out = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=patches.key_mask)
         out = out.transpose(1, 2).reshape(num_patches * P, c)  # (Np P, C)
-        return self.proj(out.index_select(0, patches.scatter))
+        scatter = patches.scatter if out_rows is None else patches.scatter[:out_rows]
+        return self.proj(out.index_select(0, scatter))

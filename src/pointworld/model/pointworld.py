@@ -223,7 +223,7 @@ class PointWorldModel(nn.Module):
         tokens = torch.cat([scene_tok, robot_tok]).to(batch.scene_points.dtype)  # (N + P, C0)
 
         level = self.input_level(batch, robot_feat[:, :3], robot_clip, robot_step)
-        feat = self.backbone(tokens, level)[:n]  # scene points only
+        feat = self.backbone(tokens, level, out_rows=n)  # scene points only (the first n rows)
         out = self.head(feat).to(batch.scene_points.dtype).view(n, H, 4)  # float32 outputs (and loss) under autocast
         displacement = out[..., :3].permute(1, 0, 2) * self.displacement_scale  # (H, N, 3)
         aux = {}
