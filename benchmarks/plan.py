@@ -5,13 +5,16 @@ shared step 0 queried once) against the same candidates packed one at a time (ro
 JSON object (and writes it to --out when given).
 
 Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/plan.py \
-        [--family push_box] [--ks 1 16 64 256] [--measure-profile bench] [--threads 1] \
+        [--family push_box] [--ks 1 16 64 256] [--rounds 3] [--measure-profile bench] [--threads 1] \
         [--dynamics-threads 1 2] [--precision fp32|bf16|auto] [--out FILE]
 
-Each rate also gives the process's peak resident memory after it (peak_rss_mb; the Ks run in growing order, and
-peak_rss_mb_before_calls is the level before the first). learned_dynamics puts each K in one forward;
-learned_dynamics_planner_batches times the K > batch-size cases as `plan run` forwards them, in batches of the
-profile's batch size (16), on the first --dynamics-threads value.
+learned_dynamics puts each K in one forward; learned_dynamics_planner_batches forwards K candidates as `plan run`
+does, in batches of at most the profile's batch size (16), on the first --dynamics-threads value. Each K is timed
+once per round, the Ks alternated within every round (--rounds), and larger_k gives, per round, each larger K's
+candidates per CPU second over the next smaller K's from the same round: the box's drift over minutes cancels in
+those ratios, which it does not between Ks timed one after the other. Each rate also gives the process's peak
+resident memory after its first call (peak_rss_mb; the Ks run in growing order, and peak_rss_mb_before_calls is
+the level before the first).
 
 --dynamics-threads: the learned dynamics' forwarding threads (pointworld.parallel; `plan run --threads`), each
 value measured in turn in the same run; the rates and the full plan are reported per value, and the profile
@@ -53,26 +56,50 @@ def _candidates(env, cfg, K: int, seed: int = 0):
     return offsets_to_candidates(basis.offsets(controls), env.tcp_pose(), env.openness(), cfg)
 
 
-def window_rate(world_model, scene, env, cfg, K: int, repeats: int, threads: int = 1,
-                batch_size: int | None = None) -> dict:  # fmt: skip
-    """Candidate-windows per second of the learned dynamics with K candidates per call, on `threads` threads, in
-    forwards of `batch_size` candidates (default K: all in one forward)."""
-    dyn = model_dynamics(world_model, batch_size=batch_size or K, threads=threads)
-    cands = _candidates(env, cfg, K).window(0, world_model.horizon)
-    dyn(scene, cands.select(slice(0, 1)))  # warm-up
-    times, cpu = [], []
-    for _ in range(repeats):
-        tic, cpu_tic = time.perf_counter(), time.process_time()
-        dyn(scene, cands)
-        times.append(time.perf_counter() - tic)
-        cpu.append(time.process_time() - cpu_tic)
-    best = min(times)
+def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threads: int = 1,
+                 batch_size: int | None = None) -> list[dict]:  # fmt: skip
+    """Candidate-windows per second of the learned dynamics at each K of `ks` (growing), on `threads` threads, in
+    forwards of `batch_size` candidates (default: each K in one forward), timed one call per K per round for
+    `rounds` rounds: K_1, K_2, ..., K_1, K_2, ... The box's speed drifts over minutes, so a K timed only after
+    another would also measure the drift; alternated, every round compares the Ks at one moment (larger_k)."""
+    calls = []
+    for K in ks:
+        dyn = model_dynamics(world_model, batch_size=min(batch_size or K, K), threads=threads)
+        cands = _candidates(env, cfg, K).window(0, world_model.horizon)
+        dyn(scene, cands.select(slice(0, 1)))  # warm-up
+        calls.append((K, dyn, cands))
+    wall = {K: [] for K in ks}
+    cpu = {K: [] for K in ks}
+    peak_mb = {}
+    for _ in range(rounds):
+        for K, dyn, cands in calls:
+            tic, cpu_tic = time.perf_counter(), time.process_time()
+            dyn(scene, cands)
+            wall[K].append(time.perf_counter() - tic)
+            cpu[K].append(time.process_time() - cpu_tic)
+            # the process's peak resident memory after the first call of each K: the Ks grow, so its rise is what
+            # a larger call costs
+            peak_mb.setdefault(K, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     # process CPU time too: on a shared machine the wall time also measures the neighbours
-    # the process's peak resident memory so far: the cases run by growing K, so its rise is what a larger call costs
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"K": K, "dynamics_threads": threads, "batch_size": batch_size or K,
-            "seconds_per_call": best, "candidates_per_s": K / best, "cpu_seconds_per_call": min(cpu),
-            "candidates_per_cpu_s": K / min(cpu), "repeats": repeats, "peak_rss_mb": peak_mb}
+    return [{"K": K, "dynamics_threads": threads, "batch_size": min(batch_size or K, K), "rounds": rounds,
+             "seconds_per_call": min(wall[K]), "candidates_per_s": K / min(wall[K]),
+             "cpu_seconds_per_call": min(cpu[K]), "candidates_per_cpu_s": K / min(cpu[K]),
+             "candidates_per_cpu_s_median": K / float(np.median(cpu[K])),
+             "candidates_per_cpu_s_by_round": [K / c for c in cpu[K]], "peak_rss_mb": peak_mb[K]}
+            for K in ks]  # fmt: skip
+
+
+def larger_k(rates: list[dict]) -> list[dict]:
+    """For each K and the next larger one of `rates` (window_rates' rows): the larger K's candidates per CPU second
+    over the smaller one's, per round (both timed in that round), with their median, min and max: above 1, the
+    larger K planned more candidates per second."""
+    out = []
+    for a, b in zip(rates, rates[1:]):
+        ratios = [rb / ra for ra, rb in zip(a["candidates_per_cpu_s_by_round"], b["candidates_per_cpu_s_by_round"])]
+        out.append({"from_K": a["K"], "to_K": b["K"], "cpu_rate_ratio_by_round": ratios,
+                    "cpu_rate_ratio_median": float(np.median(ratios)), "cpu_rate_ratio_min": min(ratios),
+                    "cpu_rate_ratio_max": max(ratios)})  # fmt: skip
+    return out
 
 
 def robot_feature_time(scene, env, cfg, K: int, horizon: int, repeats: int = 5) -> dict:
@@ -141,8 +168,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads of this process")
     parser.add_argument("--dynamics-threads", type=int, nargs="+", default=[1],
                         help="forwarding threads of the learned dynamics, each measured (default 1)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="rounds of the K cases, alternated within each (default 3)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    if args.rounds < 1:
+        raise ValueError(f"--rounds: expected at least 1, got {args.rounds}")
     torch.set_num_threads(args.threads)
     env = make_env(args.family, 0, args.index)
     task = default_task(args.family, 0, args.index)
@@ -158,26 +189,26 @@ def main() -> None:
     }  # fmt: skip
     ks = sorted(set(args.ks))  # growing, so each case's peak_rss_mb shows what its K adds
     result["peak_rss_mb_before_calls"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    all_rates = [window_rate(world_model, prepared.scene, env, cfg, K, 3 if K <= 64 else 2, n)
-                 for n in args.dynamics_threads for K in ks]  # fmt: skip
+    all_rates = [row for n in args.dynamics_threads
+                 for row in window_rates(world_model, prepared.scene, env, cfg, ks, args.rounds, n)]  # fmt: skip
     result["learned_dynamics"] = all_rates
-    # what `plan run` does with K samples: forwards of the profile's batch size (one forward of 256 candidates is
-    # slower per candidate than sixteen of 16 on a CPU: its gathers and scatters leave the caches)
-    result["learned_dynamics_planner_batches"] = [
-        window_rate(world_model, prepared.scene, env, cfg, K, 2, args.dynamics_threads[0], cfg.batch_size)
-        for K in ks if K > cfg.batch_size
-    ]  # fmt: skip
+    # what `plan run` does with K samples: forwards of at most the profile's batch size (one forward of 256
+    # candidates is slower per candidate than sixteen of 16 on a CPU: its gathers and scatters leave the caches)
+    batched = window_rates(world_model, prepared.scene, env, cfg, ks, args.rounds, args.dynamics_threads[0],
+                           cfg.batch_size)  # fmt: skip
+    result["learned_dynamics_planner_batches"] = batched
+    first = [r for r in all_rates if r["dynamics_threads"] == args.dynamics_threads[0]]
+    result["larger_k"] = {"one_forward": larger_k(first), "planner_batches": larger_k(batched)}
     result["robot_distance_features"] = robot_feature_time(prepared.scene, env, cfg, 16, world_model.horizon)
     plans = [measured_plan(world_model, prepared, env, cfg, n, args.measure_profile) for n in args.dynamics_threads]
     result["measured_plan"], result["measured_plan_by_threads"] = plans[0][0], [row for row, _ in plans]
     plan = plans[0][1]
     t = plan.timings
-    rates = [r for r in all_rates if r["dynamics_threads"] == args.dynamics_threads[0]]
     windows = -(-cfg.horizon // world_model.horizon)
     overhead_per_candidate = t["planner_s"] / plan.candidates_evaluated
     # seconds per candidate-window in the real plan, rescaled by the single-call rates at other batch sizes
     measured_window_s = t["dynamics_s"] / (plan.candidates_evaluated * windows)
-    by_k = {r["K"]: r["candidates_per_s"] for r in rates}
+    by_k = {r["K"]: r["candidates_per_s"] for r in first}
 
     def nearest(k: int) -> int:
         return min(by_k, key=lambda x: abs(x - k))
