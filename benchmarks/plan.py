@@ -12,7 +12,8 @@ learned_dynamics puts each K in one forward; learned_dynamics_planner_batches fo
 does, in batches of at most the profile's batch size (16), on the first --dynamics-threads value. Each K is timed
 once per round, the Ks alternated within every round (--rounds), and larger_k gives, per round, each larger K's
 candidates per CPU second over the next smaller K's from the same round: the box's drift over minutes cancels in
-those ratios, which it does not between Ks timed one after the other. Each rate also gives the process's peak
+those ratios, which it does not between Ks timed one after the other. Every K of 16 or more is the same 16 sampled
+candidates repeated (_candidates), so it does the same work per candidate. Each rate also gives the process's peak
 resident memory after its first call (peak_rss_mb; the Ks run in growing order, and peak_rss_mb_before_calls is
 the level before the first).
 
@@ -48,12 +49,21 @@ from pointworld.plan.mppi import plan_mppi
 from pointworld.plan.runner import arm_reachability, prepare
 from pointworld.plan.splines import SplineBasis, offsets_to_candidates, sample_controls
 
+BASE_CANDIDATES = 16
+"""The rates' candidates: one sampled set of this many, repeated to make a larger K (below)."""
+
 
 def _candidates(env, cfg, K: int, seed: int = 0):
+    """K sampled candidates; K > BASE_CANDIDATES repeats the first BASE_CANDIDATES in turn. A candidate's cost
+    depends on its motion (the robot tokens its sweep occupies), so K fresh samples would put a different workload
+    at every K; repeated, every K >= BASE_CANDIDATES does the same work per candidate and only how it is batched
+    differs."""
     basis = SplineBasis.for_config(cfg)
     gen = torch.Generator().manual_seed(seed)
-    controls = sample_controls(torch.zeros(cfg.num_knots, cfg.action_dims, dtype=torch.float64), 0.3, K, gen)
-    return offsets_to_candidates(basis.offsets(controls), env.tcp_pose(), env.openness(), cfg)
+    n = min(K, BASE_CANDIDATES)
+    controls = sample_controls(torch.zeros(cfg.num_knots, cfg.action_dims, dtype=torch.float64), 0.3, n, gen)
+    cands = offsets_to_candidates(basis.offsets(controls), env.tcp_pose(), env.openness(), cfg)
+    return cands.select(np.arange(K) % n) if K > n else cands
 
 
 def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threads: int = 1,
