@@ -2,24 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+from tests.conftest import load_benchmark
 
-
-def _load(name: str):
-    """A benchmark script as a module, without putting benchmarks/ on sys.path."""
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCHMARKS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-plan = _load("plan")
+plan = load_benchmark("plan")
 
 
 def test_larger_k_divides_each_round_by_the_same_round_of_the_next_smaller_k():

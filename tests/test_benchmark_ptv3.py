@@ -3,25 +3,13 @@ DropPath stand-in (the reference itself needs spconv and torch_scatter, which th
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+from tests.conftest import load_benchmark
 
-
-def _load(name: str):
-    """A benchmark script as a module, without putting benchmarks/ (model.py, plan.py, ...) on sys.path."""
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCHMARKS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-ptv3 = _load("ptv3")
-ptv3_reference = _load("ptv3_reference")
+ptv3 = load_benchmark("ptv3")
+ptv3_reference = load_benchmark("ptv3_reference")
 
 
 def _case(points, mode, precision, threads, cpu_units, wall_units):
