@@ -116,6 +116,9 @@ def pointworld_step(num_points: int, mode: str, precision: str):
                 with torch.inference_mode():
                     model(feat, level)
             else:
+                # as a training step's optimizer.zero_grad(): the backward hands over fresh gradients instead of
+                # adding them into the last repeat's (46M parameters: an add of 184 MB a step otherwise)
+                model.zero_grad(set_to_none=True)
                 model(feat, level).float().square().mean().backward()
 
     return step, sum(p.numel() for p in model.parameters())

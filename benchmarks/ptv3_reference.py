@@ -111,6 +111,7 @@ def reference_step(checkout: str | Path, grid: torch.Tensor, mode: str, grid_siz
             with torch.inference_mode():
                 model(data)
         else:
+            model.zero_grad(set_to_none=True)  # as pointworld's step (benchmarks/ptv3.py): fresh gradients each step
             model(data).feat.square().mean().backward()
 
     return step, sum(p.numel() for p in model.parameters())
