@@ -72,9 +72,10 @@ def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threa
     forwards of `batch_size` candidates (default: each K in one forward), timed one call per K per round for
     `rounds` rounds: K_1, K_2, ..., K_1, K_2, ... The box's speed drifts over minutes, so a K timed only after
     another would also measure the drift; alternated, every round compares the Ks at one moment (larger_k)."""
+    sizes = {K: min(batch_size or K, K) for K in ks}  # candidates per forward
     calls = []
     for K in ks:
-        dyn = model_dynamics(world_model, batch_size=min(batch_size or K, K), threads=threads)
+        dyn = model_dynamics(world_model, batch_size=sizes[K], threads=threads)
         cands = _candidates(env, cfg, K).window(0, world_model.horizon)
         dyn(scene, cands.select(slice(0, 1)))  # warm-up
         calls.append((K, dyn, cands))
@@ -91,7 +92,7 @@ def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threa
             # a larger call costs
             peak_mb.setdefault(K, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     # process CPU time too: on a shared machine the wall time also measures the neighbours
-    return [{"K": K, "dynamics_threads": threads, "batch_size": min(batch_size or K, K), "rounds": rounds,
+    return [{"K": K, "dynamics_threads": threads, "batch_size": sizes[K], "rounds": rounds,
              "seconds_per_call": min(wall[K]), "candidates_per_s": K / min(wall[K]),
              "cpu_seconds_per_call": min(cpu[K]), "candidates_per_cpu_s": K / min(cpu[K]),
              "candidates_per_cpu_s_median": K / float(np.median(cpu[K])),

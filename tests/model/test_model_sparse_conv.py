@@ -129,6 +129,14 @@ def test_bf16_autocast_conv_is_close_to_float32_and_keeps_float32_output():
     assert out.dtype == torch.float32
     rel = (out - ref).norm() / ref.norm()
     assert 1e-5 < rel < 2e-2  # bf16 GEMMs really ran (not bit-equal), and stay close
+    # the backward under autocast: bf16 GEMMs, float32 gradients (each weight slice copied in, not written by mm)
+    gy = torch.randn_like(ref)
+    g_ref = torch.autograd.grad(conv(x, nbr), conv.weight, gy)[0]
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        g_bf16 = torch.autograd.grad(conv(x, nbr), conv.weight, gy)[0]
+    assert g_bf16.dtype == torch.float32
+    rel = (g_bf16 - g_ref).norm() / g_ref.norm()
+    assert 1e-5 < rel < 2e-2
 
 
 def test_dense_table_and_binary_search_kernel_maps_are_identical(monkeypatch):
