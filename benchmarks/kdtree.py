@@ -1,11 +1,13 @@
-"""Nearest-robot-point queries (Table 2's d_t and the robot-follow index): scipy's default kd-tree against
-`pointworld.geometry.neighbors.robot_kdtree`, on the same clouds, interleaved.
+"""Nearest-robot-point queries (Table 2's d_t and the robot-follow index): scipy's default kd-tree,
+`pointworld.geometry.neighbors.robot_kdtree` and the certified GEMM search (`pointworld.geometry.nearest_gemm`,
+what `nearest_robot_points` takes for up to GEMM_MAX_ROBOT_POINTS robot points), on the same clouds, interleaved.
 
     .venv/bin/python benchmarks/kdtree.py                       # synthetic scenes (benchmarks/model.py's clouds)
     .venv/bin/python benchmarks/kdtree.py --data DIR --clips 8  # also real clips of a shard folder
 
-Prints one JSON object: per case the build + query time of one step (process CPU ms, median over rounds),
-the ratio, and whether the distances are bit-identical.
+Prints one JSON object: per case the time of one step's search (process CPU ms, median over rounds; the trees'
+build + query), the ratios (speedup: robot_kdtree over the default tree; gemm_speedup: the GEMMs over
+robot_kdtree) and whether the distances are bit-identical to the default tree's.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pointworld.geometry.nearest_gemm import nearest_points_gemm
 from pointworld.geometry.neighbors import robot_kdtree
 
 
@@ -27,19 +30,27 @@ def _default(points: np.ndarray) -> cKDTree:
 
 
 def time_case(scene: np.ndarray, robot: np.ndarray, rounds: int) -> dict:
-    """scene (N, 3), robot (T, R, 3): one tree per step, all N scene points queried, both builders in turn."""
-    times = {"default": [], "robot_kdtree": []}
+    """scene (N, 3), robot (T, R, 3): all N scene points searched at every step, the three searches in turn."""
+    searches = {
+        "default": lambda: np.stack([_default(r).query(scene, k=1)[0] for r in robot]),
+        "robot_kdtree": lambda: np.stack([robot_kdtree(r).query(scene, k=1)[0] for r in robot]),
+        "gemm": lambda: nearest_points_gemm(scene, robot)[0],
+    }
+    times = {name: [] for name in searches}
     results = {}
     for _ in range(rounds):
-        for name, build in (("default", _default), ("robot_kdtree", robot_kdtree)):
+        for name, search in searches.items():
             t = time.process_time()
-            results[name] = [build(r).query(scene, k=1)[0] for r in robot]
+            results[name] = search()
             times[name].append((time.process_time() - t) / len(robot))
-    old, new = statistics.median(times["default"]), statistics.median(times["robot_kdtree"])
+    ms = {name: 1e3 * statistics.median(v) for name, v in times.items()}
     return {
         "scene_points": len(scene), "robot_points": robot.shape[1], "steps": robot.shape[0],
-        "default_ms_per_step": 1e3 * old, "robot_kdtree_ms_per_step": 1e3 * new, "speedup": old / new,
-        "distances_identical": all(np.array_equal(a, b) for a, b in zip(results["default"], results["robot_kdtree"])),
+        "default_ms_per_step": ms["default"], "robot_kdtree_ms_per_step": ms["robot_kdtree"],
+        "gemm_ms_per_step": ms["gemm"], "speedup": ms["default"] / ms["robot_kdtree"],
+        "gemm_speedup": ms["robot_kdtree"] / ms["gemm"],
+        "distances_identical": bool(np.array_equal(results["default"], results["robot_kdtree"])),
+        "gemm_distances_identical": bool(np.array_equal(results["default"], results["gemm"])),
     }  # fmt: skip
 
 
@@ -48,11 +59,11 @@ def synthetic_cases(rounds: int) -> list[dict]:
     from model import make_clip
 
     rows = []
-    for n, r in ((1000, 500), (3000, 500), (12000, 500), (3000, 2000)):
+    for n, r in ((1000, 500), (3000, 500), (12000, 500), (3000, 1000), (3000, 2000)):
         clip = make_clip(np.random.default_rng(0), n, r, 10)
         row = time_case(clip.scene.points.astype(np.float64), clip.robot.positions.astype(np.float64), rounds)
         rows.append({"source": "synthetic", **row})
-        print(f"synthetic N={n} R={r}: {row['speedup']:.2f}x", file=sys.stderr)
+        print(f"synthetic N={n} R={r}: {row['speedup']:.2f}x, gemm {row['gemm_speedup']:.2f}x", file=sys.stderr)
     return rows
 
 
@@ -65,7 +76,8 @@ def data_cases(folder: str, clips: int, rounds: int) -> list[dict]:
             break
         row = time_case(clip.scene.points.astype(np.float64), clip.robot.positions.astype(np.float64), rounds)
         rows.append({"source": folder, "clip": clip.clip_id, **row})
-        print(f"{clip.clip_id}: N={row['scene_points']} R={row['robot_points']} {row['speedup']:.2f}x", file=sys.stderr)
+        print(f"{clip.clip_id}: N={row['scene_points']} R={row['robot_points']} {row['speedup']:.2f}x, "
+              f"gemm {row['gemm_speedup']:.2f}x", file=sys.stderr)  # fmt: skip
     return rows
 
 

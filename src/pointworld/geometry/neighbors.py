@@ -10,6 +10,12 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from pointworld.geometry.nearest_gemm import fits_gemm, nearest_points_gemm
+
+# Up to this many robot points per step, nearest_robot_points searches by certified GEMMs (nearest_gemm), beyond it
+# by kd-trees: brute force grows with R, a tree's query with log R (`benchmarks/kdtree.py`: on synthetic clouds the
+# GEMMs took 1.5x the trees' time at R = 2000 and 4000, 0.9-1.2x at 500, 0.4-0.5x on simulated clips at 500).
+GEMM_MAX_ROBOT_POINTS = 1024
 # torch path: at most this many (scene, robot) pairs per distance block (64 MiB of float32).
 PAIR_BUDGET = 16 * 1024 * 1024
 
@@ -36,13 +42,17 @@ def nearest_robot_points(
     scene_points: np.ndarray, robot_positions: np.ndarray, dtype=np.float32
 ) -> tuple[np.ndarray, np.ndarray]:
     """nearest_robot_distance's (T, N) distances and the (T, N) int64 index in [0, R) of the robot point they are
-    measured to, from the same queries."""
+    measured to, from the same search: certified float32 GEMMs for up to GEMM_MAX_ROBOT_POINTS robot points
+    (pointworld.geometry.nearest_gemm), a kd-tree per step beyond; the distances are the same to the last bit."""
     scene_points = np.asarray(scene_points, dtype=np.float64)
     robot_positions = np.asarray(robot_positions, dtype=np.float64)
     if scene_points.ndim != 2 or scene_points.shape[1] != 3:
         raise ValueError(f"scene_points: expected shape (N, 3), got {scene_points.shape}")
     if robot_positions.ndim != 3 or robot_positions.shape[2] != 3 or robot_positions.shape[1] == 0:
         raise ValueError(f"robot_positions: expected shape (T, R>0, 3), got {robot_positions.shape}")
+    if robot_positions.shape[1] <= GEMM_MAX_ROBOT_POINTS and fits_gemm(scene_points, robot_positions):
+        distance, index = nearest_points_gemm(scene_points, robot_positions)
+        return distance.astype(dtype, copy=False), index
     distance = np.empty((robot_positions.shape[0], len(scene_points)), dtype=dtype)
     index = np.empty(distance.shape, dtype=np.int64)
     for t, robot in enumerate(robot_positions):
