@@ -27,7 +27,6 @@ from pointworld.geometry.neighbors import (
     nearest_robot_distance_torch,
     nearest_robot_points,
     nearest_robot_points_packed,
-    robot_kdtree,
 )
 from pointworld.types import FlowClip, PackedBatch
 
@@ -88,9 +87,9 @@ def scene_features(batch: PackedBatch) -> torch.Tensor:
 def with_robot_distance(clip: FlowClip) -> FlowClip:
     """The clip with its Table-2 distances d_t and t = 0 nearest-robot-point indices precomputed
     (FlowClip.robot_distance, robot_nearest), the same values scene_features and robot_follow_displacements would
-    compute. A training DataLoader worker runs it (pointworld.train.data.ClipStream), so the kd-tree queries, ~10 %
-    of a training step, overlap the model's forward and backward. A clip that has its distances already
-    (build_flow_clip's distance cache) is returned as it is."""
+    compute. A training DataLoader worker runs it (pointworld.train.data.ClipStream), so the nearest-robot-point
+    searches (as kd-tree queries ~10 % of a training step) overlap the model's forward and backward. A clip that
+    has its distances already (build_flow_clip's distance cache) is returned as it is."""
     if clip.robot_distance is not None:
         return clip
     distance, nearest = nearest_robot_points(clip.scene.points, clip.robot.positions)  # (T, N) float32, (T, N)
@@ -99,8 +98,8 @@ def with_robot_distance(clip: FlowClip) -> FlowClip:
 
 def robot_queries(batch: PackedBatch) -> tuple[PackedBatch, torch.Tensor | None]:
     """The batch with its Table-2 distances (PackedBatch.robot_distance) and the (sum N,) t = 0 nearest-robot-point
-    indices that robot_follow_displacements takes, from one kd-tree query per clip and step: the indices are step
-    0's queries again. A batch that brings its distances (a data worker's) comes back as it is, with the indices
+    indices that robot_follow_displacements takes, from one nearest_robot_points search per clip: the indices are
+    step 0's search again. A batch that brings its distances (a data worker's) comes back as it is, with the indices
     that came with them (PackedBatch.robot_nearest) or None; so does a batch not on the CPU, and each function then
     computes what it needs."""
     if batch.robot_distance is not None:
@@ -166,7 +165,7 @@ def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None 
 def _nearest_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
     """(M,) index into ref (R, 3) of each query point's (M, 3) nearest ref point; blocked to bound memory."""
     if query.device.type == "cpu":
-        _, index = robot_kdtree(ref.detach().double().numpy()).query(query.detach().double().numpy(), k=1)
-        return torch.from_numpy(index).long()
+        _, index = nearest_robot_points(query.detach().double().numpy(), ref.detach().double().numpy()[None])
+        return torch.from_numpy(index[0])
     parts = [torch.cdist(query[i : i + block], ref).argmin(dim=1) for i in range(0, query.shape[0], block)]
     return torch.cat(parts) if parts else query.new_zeros(0, dtype=torch.long)

@@ -51,21 +51,25 @@ def nearest_points_gemm(scene: np.ndarray, robot: np.ndarray) -> tuple[np.ndarra
     b = np.empty((4, T * R), np.float32)
     b[:3], b[3] = -2.0 * r32.T, r_norm2
 
-    index = np.empty((N, T), np.int64)
-    unsure = np.empty((N, T), bool)
+    index = np.empty(N * T, np.int64)  # (N, T) flattened, as the GEMM blocks' rows are
+    unsure = np.empty(N * T, bool)
     rows = max(1, BLOCK_VALUES // (T * R))
-    buffer = np.empty((min(rows, N), T * R), np.float32)
+    buffer = np.empty(min(rows, N) * T * R, np.float32)
+    starts = np.arange(min(rows, N) * T) * R  # where each (point, step) row of a block starts in the buffer
     for lo in range(0, N, rows):
         hi = min(lo + rows, N)
-        f = _matmul_into(a[lo:hi], b, buffer[: hi - lo]).reshape(hi - lo, T, R)
-        best = f.argmin(2)[..., None]  # (rows, T, 1); numpy's argmin and min, several times faster than torch's here
-        smallest = np.take_along_axis(f, best, 2)[..., 0].astype(np.float64)
-        np.put_along_axis(f, best, np.inf, 2)
-        runner_up = f.min(2).astype(np.float64)
-        index[lo:hi], unsure[lo:hi] = best[..., 0], runner_up - smallest <= margin[lo:hi]
+        n = (hi - lo) * T
+        f = _matmul_into(a[lo:hi], b, buffer[: n * R].reshape(hi - lo, T * R)).reshape(n, R)
+        best = f.argmin(1)  # numpy's argmin and min: several times faster than torch's at these shapes
+        at = starts[:n] + best  # flat positions of the smallest values (cheaper than take_along_axis)
+        smallest = buffer[at].astype(np.float64)
+        buffer[at] = np.inf
+        runner_up = f.min(1).astype(np.float64)
+        index[lo * T : hi * T], unsure[lo * T : hi * T] = best, runner_up - smallest <= margin[lo:hi].reshape(-1)
+    index, unsure = index.reshape(N, T), unsure.reshape(N, T)
     _settle_exactly(scene, robot, index, unsure)
     index = np.ascontiguousarray(index.T)  # (T, N)
-    diff = scene[None] - np.take_along_axis(robot, index[..., None], 1)  # (T, N, 3)
+    diff = scene[None] - flat[index + R * np.arange(T)[:, None]]  # (T, N, 3)
     distance = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1] + diff[..., 2] * diff[..., 2])
     return distance, index
 

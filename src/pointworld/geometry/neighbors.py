@@ -13,8 +13,9 @@ from scipy.spatial import cKDTree
 from pointworld.geometry.nearest_gemm import fits_gemm, nearest_points_gemm
 
 # Up to this many robot points per step, nearest_robot_points searches by certified GEMMs (nearest_gemm), beyond it
-# by kd-trees: brute force grows with R, a tree's query with log R (`benchmarks/kdtree.py`: on synthetic clouds the
-# GEMMs took 1.5x the trees' time at R = 2000 and 4000, 0.9-1.2x at 500, 0.4-0.5x on simulated clips at 500).
+# by kd-trees: brute force grows with R, a tree's query with log R (`benchmarks/kdtree.py`, 3k scene points of the
+# synthetic clouds: the GEMMs took 1.1x the trees' time at R = 1000, 1.6x at 2000, 0.9-1.0x at 500; 0.4-0.8x on
+# simulated clips at 500).
 GEMM_MAX_ROBOT_POINTS = 1024
 # torch path: at most this many (scene, robot) pairs per distance block (64 MiB of float32).
 PAIR_BUDGET = 16 * 1024 * 1024
@@ -33,8 +34,8 @@ def robot_kdtree(points: np.ndarray) -> cKDTree:
 
 
 def nearest_robot_distance(scene_points: np.ndarray, robot_positions: np.ndarray, dtype=np.float32) -> np.ndarray:
-    """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) distances (one kd-tree per step, in float64), returned
-    as `dtype` (float32 by default)."""
+    """scene_points (N, 3), robot_positions (T, R, 3) -> (T, N) distances (computed in float64 by
+    nearest_robot_points), returned as `dtype` (float32 by default)."""
     return nearest_robot_points(scene_points, robot_positions, dtype)[0]
 
 
@@ -72,8 +73,9 @@ def nearest_robot_distance_torch(
 
     scene_points: (sum N, 3); scene_offsets: (B + 1,); robot_positions: (T, sum R, 3);
     robot_offsets: (B + 1,). Returns (T, sum N) distances, same dtype/device as scene_points.
-    method: "kdtree" (scipy per clip and step; about 10x faster on CPU), "matmul" (blocked tensor
-    maths, for accelerators) or "auto" (kdtree for CPU tensors, matmul otherwise). Not differentiable.
+    method: "kdtree" (nearest_robot_points per clip on the CPU: certified GEMMs or kd-trees; about 10x faster
+    there), "matmul" (blocked tensor maths, for accelerators) or "auto" (kdtree for CPU tensors, matmul
+    otherwise). Not differentiable.
     """
     if method not in ("auto", "kdtree", "matmul"):
         raise ValueError(f"method: expected 'auto', 'kdtree' or 'matmul', got {method!r}")
@@ -120,7 +122,7 @@ def nearest_robot_points_packed(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The packed batch's (T, sum N) distances (scene_points' dtype and device) and (sum N,) int64 index, within its
     clip's robot points, of each scene point's nearest robot point at t = 0 (robot_follow_displacements'), from one
-    scipy kd-tree query per clip and step on the CPU.
+    nearest_robot_points search per clip on the CPU.
 
     A clip whose scene points and step-0 robot points equal the clip before's (a planner's K candidates of one
     scene, all starting from the robot's current pose) copies that clip's step 0 instead of querying it again.
