@@ -14,8 +14,8 @@ from pointworld.geometry.nearest_gemm import fits_gemm, nearest_points_gemm
 
 # Up to this many robot points per step, nearest_robot_points searches by certified GEMMs (nearest_gemm), beyond it
 # by kd-trees: brute force grows with R, a tree's query with log R (`benchmarks/kdtree.py`, 3k scene points of the
-# synthetic clouds: the GEMMs took 1.1x the trees' time at R = 1000, 1.6x at 2000, 0.9-1.0x at 500; 0.4-0.8x on
-# simulated clips at 500).
+# synthetic clouds: the GEMMs took 1.0-1.1x the trees' time at R = 1000, 1.6-1.8x at 2000, 0.7-1.0x at 500;
+# 0.4-0.7x on simulated clips at 500).
 GEMM_MAX_ROBOT_POINTS = 1024
 # torch path: at most this many (scene, robot) pairs per distance block (64 MiB of float32).
 PAIR_BUDGET = 16 * 1024 * 1024
