@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pointworld.geometry.neighbors import nearest_robot_distance, nearest_robot_distance_torch, robot_kdtree
 
@@ -135,3 +137,24 @@ def test_gemm_search_keeps_to_float32_when_torch_matmuls_are_set_to_reduced_prec
         torch.set_float32_matmul_precision(before)
     assert nearest_gemm.full_precision_torch_matmul()
     assert np.array_equal(distance, _kdtree_search(scene, robot)[0])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    scale=st.sampled_from([1e-3, 0.05, 1.0, 30.0]),
+    offset=st.floats(-500.0, 500.0),
+    quantum=st.sampled_from([0.0, 0.01]),
+)
+def test_gemm_search_equals_the_kdtree_at_any_scale_and_offset(seed, scale, offset, quantum):
+    """Clouds of millimetres to tens of metres, far from the origin, and snapped to a grid (exact ties): the
+    certificate's margin scales with them, so the distances stay the kd-tree's to the last bit."""
+    from pointworld.geometry.nearest_gemm import nearest_points_gemm
+
+    rng = np.random.default_rng(seed)
+    scene = rng.normal(0, scale, (150, 3)) + offset
+    robot = rng.normal(0, scale / 4, (3, 40, 3)) + offset + scale / 2
+    if quantum:
+        step = quantum * scale
+        scene, robot = np.round(scene / step) * step, np.round(robot / step) * step
+    assert np.array_equal(nearest_points_gemm(scene, robot)[0], _kdtree_search(scene, robot)[0])

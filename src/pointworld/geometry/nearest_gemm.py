@@ -37,6 +37,7 @@ EXACT_ROWS = 512
 def nearest_points_gemm(scene: np.ndarray, robot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """scene (N, 3), robot (T, R, 3) float64 -> (T, N) float64 distances and (T, N) int64 indices in [0, R) of each
     scene point's nearest robot point at each step."""
+    scene, robot = np.asarray(scene, dtype=np.float64), np.asarray(robot, dtype=np.float64)
     N, (T, R, _) = len(scene), robot.shape
     flat = robot.reshape(-1, 3)
     centre = 0.5 * (flat.min(0) + flat.max(0))
