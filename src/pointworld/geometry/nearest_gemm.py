@@ -13,7 +13,8 @@ in a few wide passes over memory instead (`benchmarks/kdtree.py`: 1.3-2.5x less 
    |r|^2's own rounding by 1.01 u rho^2 and the dot product (gamma_4 times the sum of |terms|) by 4.02 u rho^2 +
    8.03 u X rho: in all E <= 8 u (rho^2 + 2 X rho). The true nearest point's computed f is within 2E of the
    smallest computed f, so where every other point's computed f is more than 2E above the smallest, the
-   smallest's point is the nearest. The test below uses twice that margin.
+   smallest's point is the nearest. The code tests with twice that margin (plus 1e-36 m^2 for float32's
+   underflow, whose error is absolute).
 3. The rows that fail it (ties and near ties: ~0.02 % of them on simulated clips) are settled by float64
    distances to all R points of their step.
 4. The distance to the chosen point is computed in float64 from the given coordinates, in the kd-tree's order
@@ -28,7 +29,8 @@ import torch
 UNIT_ROUNDOFF = 2.0**-24  # float32
 # float32 values of f per GEMM block (2 MiB): a block stays in cache through the argmin and min passes
 BLOCK_VALUES = 1 << 19
-# coordinates beyond this (metres from the robot's centre) lose the float32 precision the bound relies on
+# beyond this (metres from the robot's centre) the kd-trees answer: the margin grows with |x|, and with it the
+# share of rows left to the float64 pass
 MAX_EXTENT = 1e4
 # rows of float64 differences (rows x R x 3) per step of the exact pass
 EXACT_ROWS = 512
@@ -46,7 +48,7 @@ def nearest_points_gemm(scene: np.ndarray, robot: np.ndarray) -> tuple[np.ndarra
     x_norm = np.sqrt(np.einsum("ij,ij->i", x64, x64))  # (N,)
     r_norm2 = np.einsum("ij,ij->i", r64, r64)  # (T R,)
     rho = np.sqrt(r_norm2.reshape(T, R).max(1))  # (T,)
-    margin = 32 * UNIT_ROUNDOFF * (rho[None] ** 2 + 2 * x_norm[:, None] * rho[None])  # (N, T): 2 x 2E
+    margin = 32 * UNIT_ROUNDOFF * (rho[None] ** 2 + 2 * x_norm[:, None] * rho[None]) + 1e-36  # (N, T): 2 x 2E
     a = np.ones((N, 4), np.float32)
     a[:, :3] = x32
     b = np.empty((4, T * R), np.float32)
