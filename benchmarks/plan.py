@@ -70,8 +70,9 @@ def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threa
                  batch_size: int | None = None) -> list[dict]:  # fmt: skip
     """Candidate-windows per second of the learned dynamics at each K of `ks` (growing), on `threads` threads, in
     forwards of `batch_size` candidates (default: each K in one forward), timed one call per K per round for
-    `rounds` rounds: K_1, K_2, ..., K_1, K_2, ... The box's speed drifts over minutes, so a K timed only after
-    another would also measure the drift; alternated, every round compares the Ks at one moment (larger_k)."""
+    `rounds` rounds (round_order: K_1 ... K_n, then K_n ... K_1, and so on). The box's speed drifts over minutes, so
+    a K timed only after another would also measure the drift; alternated, every round compares the Ks at one
+    moment (larger_k), and each K is timed as often before as after its neighbour."""
     sizes = {K: min(batch_size or K, K) for K in ks}  # candidates per forward
     calls = []
     for K in ks:
@@ -82,8 +83,8 @@ def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threa
     wall = {K: [] for K in ks}
     cpu = {K: [] for K in ks}
     peak_mb = {}
-    for _ in range(rounds):
-        for K, dyn, cands in calls:
+    for r in range(rounds):
+        for K, dyn, cands in (calls[i] for i in round_order(len(calls), r)):
             tic, cpu_tic = time.perf_counter(), time.process_time()
             dyn(scene, cands)
             wall[K].append(time.perf_counter() - tic)
@@ -100,6 +101,15 @@ def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threa
             for K in ks]  # fmt: skip
 
 
+def round_order(n: int, round_index: int) -> list[int]:
+    """The order the n Ks are timed in, in round `round_index`: growing in even rounds, shrinking in odd ones. In
+    the same order every round the largest K always came last: 8 of 8 such rounds of `plan run`'s batches, over two
+    days, gave K = 256 a lower rate than K = 64, while one process timing them back to back, 64 / 256 / 64 / 256,
+    gave the same 60-63 ms per candidate, so the place in the round may be what those rounds measured."""
+    order = list(range(n))
+    return order if round_index % 2 == 0 else order[::-1]
+
+
 def larger_k(rates: list[dict]) -> list[dict]:
     """For each K and the next larger one of `rates` (window_rates' rows): the larger K's candidates per CPU second
     over the smaller one's, per round (both timed in that round), with their median, min and max: above 1, the
@@ -114,11 +124,12 @@ def larger_k(rates: list[dict]) -> list[dict]:
 
 
 def robot_feature_time(scene, env, cfg, K: int, horizon: int, repeats: int = 5) -> dict:
-    """CPU seconds of the robot-distance features (Table 2's d_t and the robot-follow displacements: the kd-tree
-    queries) of one first-window call of K candidates, medians of `repeats`, alternated: packed as the planner packs
-    them (one scene, one robot start: step 0 is queried once) and as the forward computes them (robot_queries);
-    the same candidates packed one at a time (nothing shared); and one at a time with step 0 queried twice, once
-    for the distances and once for the robot-follow indices (what the forward did before robot_queries)."""
+    """CPU seconds of the robot-distance features (Table 2's d_t and the robot-follow displacements: the
+    nearest-robot-point searches) of one first-window call of K candidates, medians of `repeats`, alternated:
+    packed as the planner packs them (one scene, one robot start: step 0 is searched once) and as the forward
+    computes them (robot_queries); the same candidates packed one at a time (nothing shared); and one at a time
+    with step 0 searched twice, once for the distances and once for the robot-follow indices (what the forward did
+    before robot_queries)."""
     cands = _candidates(env, cfg, K).window(0, horizon)
     points = torch.as_tensor(scene.points, dtype=torch.float32).expand(K, -1, -1)
 

@@ -45,3 +45,8 @@ def test_a_larger_k_repeats_the_same_sampled_candidates():
     np.testing.assert_array_equal(many.openness[n : 2 * n], base.openness)
     # K below the base: K samples of their own, all different
     assert len({p.tobytes() for p in few.poses}) == 5
+
+
+def test_the_ks_are_timed_growing_and_shrinking_in_turn():
+    assert [plan.round_order(3, r) for r in range(4)] == [[0, 1, 2], [2, 1, 0], [0, 1, 2], [2, 1, 0]]
+    assert plan.round_order(1, 1) == [0]
