@@ -105,7 +105,8 @@ def round_order(n: int, round_index: int) -> list[int]:
     """The order the n Ks are timed in, in round `round_index`: growing in even rounds, shrinking in odd ones. In
     the same order every round the largest K always came last: 8 of 8 such rounds of `plan run`'s batches, over two
     days, gave K = 256 a lower rate than K = 64, while one process timing them back to back, 64 / 256 / 64 / 256,
-    gave the same 60-63 ms per candidate, so the place in the round may be what those rounds measured."""
+    gave the same 58-63 ms per candidate. (Timed in this order, 4 more rounds still gave 0.93-0.99: the place in
+    the round was not the whole of it.)"""
     order = list(range(n))
     return order if round_index % 2 == 0 else order[::-1]
 
