@@ -121,7 +121,8 @@ def test_nearest_robot_points_takes_gemms_for_small_robots_and_trees_beyond(rng)
 
 def test_gemm_search_keeps_to_float32_when_torch_matmuls_are_set_to_reduced_precision(rng):
     """Under torch.set_float32_matmul_precision("medium") torch may round float32 matmuls through bf16, which the
-    certificate does not allow for: the search then multiplies with numpy, and the distances stay the kd-tree's."""
+    certificate does not allow for: the search then multiplies with numpy, and the distances stay the kd-tree's;
+    so they do inside a bf16 autocast region."""
     from unittest import mock
 
     import pointworld.geometry.nearest_gemm as nearest_gemm
@@ -136,6 +137,10 @@ def test_gemm_search_keeps_to_float32_when_torch_matmuls_are_set_to_reduced_prec
     finally:
         torch.set_float32_matmul_precision(before)
     assert nearest_gemm.full_precision_torch_matmul()
+    assert np.array_equal(distance, _kdtree_search(scene, robot)[0])
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # where a bf16 forward computes its features
+        assert torch.mm(torch.ones(2, 2), torch.ones(2, 2)).dtype == torch.bfloat16
+        distance, _ = nearest_gemm.nearest_points_gemm(scene, robot)
     assert np.array_equal(distance, _kdtree_search(scene, robot)[0])
 
 

@@ -110,6 +110,8 @@ def _matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
     while numpy's OpenBLAS starts its own threads, which contend with the planner's two forward threads (two
     threads of 8 planning candidates each: 212-333 ms against torch's 164-208, kd-trees 256-258)."""
     if full_precision_torch_matmul():
-        torch.mm(torch.from_numpy(a), torch.from_numpy(b), out=torch.from_numpy(out))
+        # float32 also inside a bf16 autocast region (a bf16 planning forward computes its features there)
+        with torch.autocast("cpu", enabled=False):
+            torch.mm(torch.from_numpy(a), torch.from_numpy(b), out=torch.from_numpy(out))
         return out
     return np.matmul(a, b, out=out)
