@@ -163,3 +163,18 @@ def test_gemm_search_equals_the_kdtree_at_any_scale_and_offset(seed, scale, offs
         step = quantum * scale
         scene, robot = np.round(scene / step) * step, np.round(robot / step) * step
     assert np.array_equal(nearest_points_gemm(scene, robot)[0], _kdtree_search(scene, robot)[0])
+
+
+def test_matmul_distances_keep_float32_inside_a_bf16_autocast_region(rng):
+    """The accelerator path's batched product would run in bf16 under autocast, where its argmin picks points
+    centimetres off; it keeps to the inputs' float32 (checked on CPU autocast, which lowers baddbmm the same way)."""
+    scene = torch.from_numpy(rng.uniform(-0.4, 0.4, (500, 3))).float()
+    robot = torch.from_numpy(rng.normal(0, 0.03, (3, 200, 3)) + [0, 0, 0.2]).float()
+    args = (scene, torch.tensor([0, 500]), robot, torch.tensor([0, 200]))
+    want = nearest_robot_distance_torch(*args, method="matmul")
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = nearest_robot_distance_torch(*args, method="matmul")
+    assert got.dtype == torch.float32
+    assert torch.equal(got, want)
+    exact = _brute(scene.double().numpy(), robot.double().numpy())
+    np.testing.assert_allclose(want.numpy(), exact, rtol=1e-5, atol=1e-6)

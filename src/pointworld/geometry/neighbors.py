@@ -101,8 +101,14 @@ def _nearest_distance_block(x: torch.Tensor, robot: torch.Tensor) -> torch.Tenso
 
     The nearest robot point is found with one batched matrix product (|x|^2 + |r|^2 - 2 x.r), which
     is fast but loses precision for small distances; the distance to that point is then recomputed
-    exactly from the coordinate differences.
+    exactly from the coordinate differences. The product stays in x's precision inside an autocast region (a bf16
+    forward on a GPU computes its features there): in bf16 its argmin could pick a point centimetres farther.
     """
+    with torch.autocast(x.device.type, enabled=False):
+        return _nearest_distance_block_full_precision(x, robot)
+
+
+def _nearest_distance_block_full_precision(x: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
     T = robot.shape[0]
     x2 = (x * x).sum(-1)  # (C,)
     r2 = (robot * robot).sum(-1)  # (T, R)
