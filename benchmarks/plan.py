@@ -10,12 +10,12 @@ Run: MUJOCO_GL=egl OMP_NUM_THREADS=1 OMP_WAIT_POLICY=PASSIVE .venv/bin/python be
 
 learned_dynamics puts each K in one forward; learned_dynamics_planner_batches forwards K candidates as `plan run`
 does, in batches of at most the profile's batch size (16), on the first --dynamics-threads value. Each K is timed
-once per round, the Ks alternated within every round (--rounds), and larger_k gives, per round, each larger K's
-candidates per CPU second over the next smaller K's from the same round: the box's drift over minutes cancels in
-those ratios, which it does not between Ks timed one after the other. Every K of 16 or more is the same 16 sampled
-candidates repeated (_candidates), so it does the same work per candidate. Each rate also gives the process's peak
-resident memory after its first call (peak_rss_mb; the Ks run in growing order, and peak_rss_mb_before_calls is
-the level before the first).
+once per round, the Ks growing in one round and shrinking in the next (--rounds), and larger_k gives, per round,
+each larger K's candidates per CPU second over the next smaller K's from the same round: the box's drift over
+minutes cancels in those ratios, which it does not between Ks timed one after the other. Every K of 16 or more
+is the same 16 sampled candidates repeated (_candidates), so it does the same work per candidate. Each rate also
+gives the process's peak resident memory after its first call (peak_rss_mb; the first round runs the Ks in
+growing order, and peak_rss_mb_before_calls is the level before the first).
 
 --dynamics-threads: the learned dynamics' forwarding threads (pointworld.parallel; `plan run --threads`), each
 value measured in turn in the same run; the rates and the full plan are reported per value, and the profile
@@ -89,8 +89,8 @@ def window_rates(world_model, scene, env, cfg, ks: list[int], rounds: int, threa
             dyn(scene, cands)
             wall[K].append(time.perf_counter() - tic)
             cpu[K].append(time.process_time() - cpu_tic)
-            # the process's peak resident memory after the first call of each K: the Ks grow, so its rise is what
-            # a larger call costs
+            # the process's peak resident memory after the first call of each K: the first round's Ks grow, so its
+            # rise is what a larger call costs
             peak_mb.setdefault(K, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     # process CPU time too: on a shared machine the wall time also measures the neighbours
     return [{"K": K, "dynamics_threads": threads, "batch_size": sizes[K], "rounds": rounds,

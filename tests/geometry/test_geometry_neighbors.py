@@ -128,6 +128,9 @@ def test_gemm_search_keeps_to_float32_when_torch_matmuls_are_set_to_reduced_prec
     import pointworld.geometry.nearest_gemm as nearest_gemm
 
     scene, robot = _ring_with_axis(rng)
+    with mock.patch.object(torch, "mm", wraps=torch.mm) as mm:  # by default torch multiplies (its thread count)
+        nearest_gemm.nearest_points_gemm(scene, robot)
+    assert mm.called
     before = torch.get_float32_matmul_precision()
     try:
         torch.set_float32_matmul_precision("medium")

@@ -2,8 +2,8 @@
 
 A gripper's few hundred robot points make scipy's kd-tree spend ~1-2 us per scene point (scenes lie around the
 gripper, not among its points, so each query visits many cells). Brute force through a GEMM does the same work
-in a few wide passes over memory instead (`benchmarks/kdtree.py`: 1.3-2.5x less CPU time on simulated clips,
-2-3x on a planning batch), and with the checks below gives the kd-tree's distances bit for bit:
+in a few wide passes over memory instead (`benchmarks/kdtree.py`: 1.4-2.7x less CPU time on simulated clips;
+2-3x on a planning batch, a scratch script), and with the checks below gives the kd-tree's distances bit for bit:
 
 1. Both clouds are centred on the robot's bounding-box centre and rounded to float32. One GEMM of [x, 1] (N, 4)
    with [-2 r, |r|^2] (4, T R) gives f = |r|^2 - 2 x.r = |x - r|^2 - |x|^2 for every scene point x and robot
@@ -15,8 +15,8 @@ in a few wide passes over memory instead (`benchmarks/kdtree.py`: 1.3-2.5x less 
    smallest computed f, so where every other point's computed f is more than 2E above the smallest, the
    smallest's point is the nearest. The code tests with twice that margin (plus 1e-36 m^2 for float32's
    underflow, whose error is absolute).
-3. The rows that fail it (ties and near ties: ~0.02 % of them on simulated clips) are settled by float64
-   distances to all R points of their step.
+3. The rows that fail it (ties and near ties: ~0.02 % of them on 12 simulated clips, a scratch script) are
+   settled by float64 distances to all R points of their step.
 4. The distance to the chosen point is computed in float64 from the given coordinates, in the kd-tree's order
    ((dx^2 + dy^2) + dz^2, then the root).
 """
@@ -59,16 +59,19 @@ def nearest_points_gemm(scene: np.ndarray, robot: np.ndarray) -> tuple[np.ndarra
     rows = max(1, BLOCK_VALUES // (T * R))
     buffer = np.empty(min(rows, N) * T * R, np.float32)
     starts = np.arange(min(rows, N) * T) * R  # where each (point, step) row of a block starts in the buffer
-    for lo in range(0, N, rows):
-        hi = min(lo + rows, N)
-        n = (hi - lo) * T
-        f = _matmul_into(a[lo:hi], b, buffer[: n * R].reshape(hi - lo, T * R)).reshape(n, R)
-        best = f.argmin(1)  # numpy's argmin and min: several times faster than torch's at these shapes
-        at = starts[:n] + best  # flat positions of the smallest values (cheaper than take_along_axis)
-        smallest = buffer[at].astype(np.float64)
-        buffer[at] = np.inf
-        runner_up = f.min(1).astype(np.float64)
-        index[lo * T : hi * T], unsure[lo * T : hi * T] = best, runner_up - smallest <= margin[lo:hi].reshape(-1)
+    multiply = _torch_matmul_into if full_precision_torch_matmul() else _numpy_matmul_into  # decided once
+    # float32 also inside a bf16 autocast region (a bf16 planning forward computes its features there)
+    with torch.autocast("cpu", enabled=False):
+        for lo in range(0, N, rows):
+            hi = min(lo + rows, N)
+            n = (hi - lo) * T
+            f = multiply(a[lo:hi], b, buffer[: n * R].reshape(hi - lo, T * R)).reshape(n, R)
+            best = f.argmin(1)  # numpy's argmin and min: several times faster than torch's at these shapes
+            at = starts[:n] + best  # flat positions of the smallest values (cheaper than take_along_axis)
+            smallest = buffer[at].astype(np.float64)
+            buffer[at] = np.inf
+            runner_up = f.min(1).astype(np.float64)
+            index[lo * T : hi * T], unsure[lo * T : hi * T] = best, runner_up - smallest <= margin[lo:hi].reshape(-1)
     index, unsure = index.reshape(N, T), unsure.reshape(N, T)
     _settle_exactly(scene, robot, index, unsure)
     index = np.ascontiguousarray(index.T)  # (T, N)
@@ -105,13 +108,15 @@ def full_precision_torch_matmul() -> bool:
     return torch.get_float32_matmul_precision() == "highest" and not reduced
 
 
-def _matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """out = a @ b in float32. Through torch where its matmuls are full precision: it keeps to torch's thread count,
-    while numpy's OpenBLAS starts its own threads, which contend with the planner's two forward threads (two
-    threads of 8 planning candidates each: 212-333 ms against torch's 164-208, kd-trees 256-258)."""
-    if full_precision_torch_matmul():
-        # float32 also inside a bf16 autocast region (a bf16 planning forward computes its features there)
-        with torch.autocast("cpu", enabled=False):
-            torch.mm(torch.from_numpy(a), torch.from_numpy(b), out=torch.from_numpy(out))
-        return out
+def _torch_matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """out = a @ b in float32 through torch, where its matmuls are full precision: it keeps to torch's thread
+    count, while numpy's OpenBLAS starts its own threads, which contend with the planner's two forward threads (two
+    threads of 8 planning candidates each, a scratch script: 212-333 ms against torch's 164-208, kd-trees
+    256-258)."""
+    torch.mm(torch.from_numpy(a), torch.from_numpy(b), out=torch.from_numpy(out))
+    return out
+
+
+def _numpy_matmul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """out = a @ b in float32 through numpy, for when torch's float32 matmuls may round through TF32 or bf16."""
     return np.matmul(a, b, out=out)

@@ -37,7 +37,7 @@ def _features(batch: PackedBatch, follow: bool | torch.Tensor = False) -> tuple[
     """Table 2 features: (sum N, 9 + 2T [+ 3H with `follow`]) scene, (T, sum R, 17) robot.
 
     follow: True (compute robot_follow_displacements), its (sum N, 3H) result already computed, or False."""
-    if follow is True:  # the distances and the follow indices from the same kd-tree queries
+    if follow is True:  # the distances and the follow indices from the same nearest-robot-point search
         batch, nearest = robot_queries(batch)
         follow = robot_follow_displacements(batch, nearest)
     scene = scene_features(batch)
