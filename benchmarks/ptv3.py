@@ -23,6 +23,10 @@ kernel maps, which a training step pays too. gemm_floor_units is the step's GEMM
 CPU flash attention is not counted) at the 2048^3 matmul's rate: what those GEMMs alone would cost at that
 matmul's efficiency, a floor for any implementation that does them. bf16 is CPU autocast
 (pointworld.model.precision); it is skipped with a note where the CPU lacks AMX / AVX-512 BF16.
+
+Every case process (pointworld's and the reference's alike) first keeps freed memory in the heap as `pointworld
+train` does (pointworld.model.allocator; `keep_freed_memory` in the JSON), so that neither pays glibc's page faults
+on its large temporaries that a training run does not pay.
 """
 
 from __future__ import annotations
@@ -124,6 +128,15 @@ def pointworld_step(num_points: int, mode: str, precision: str):
     return step, sum(p.numel() for p in model.parameters())
 
 
+def keep_freed_memory() -> bool:
+    """pointworld.model.allocator.keep_freed_memory() (as a training run sets it), False on trees without it."""
+    try:
+        from pointworld.model.allocator import keep_freed_memory as keep
+    except ImportError:
+        return False
+    return keep()
+
+
 def run_case(num_points: int, mode: str, precision: str, repeats: int, reference: str | None = None) -> dict:
     """One (points, mode, precision) case in this process; precision "reference" times Pointcept's PTv3 (fp32)
     from the checkout `reference` (benchmarks/ptv3_reference.py) on the same cloud."""
@@ -192,7 +205,9 @@ def main() -> None:
     if args.case:
         n, mode, precision = args.case.split(":")
         torch.set_num_threads(int(args.threads))
-        print(json.dumps(run_case(int(n), mode, precision, args.repeats, args.reference)))
+        kept = keep_freed_memory()
+        row = run_case(int(n), mode, precision, args.repeats, args.reference)
+        print(json.dumps({**row, "keep_freed_memory": kept}))
         return
     if args.reference:
         from ptv3_reference import load_reference
