@@ -35,6 +35,21 @@ def test_robot_follow_displacements_are_the_nearest_robot_points_motion(rng):
                                    atol=1e-6)
 
 
+def test_robot_follow_displacements_are_bit_for_bit_each_steps_difference(rng):
+    clips = [random_flow_clip(rng, num_points=40, num_robot=r, horizon=4) for r in (9, 17, 5)]
+    for c in clips:
+        c.robot.positions[1:] += rng.normal(scale=0.05, size=c.robot.positions[1:].shape).astype(np.float32)
+    batch = collate_clips(clips)
+    nearest = torch.cat([torch.randint(0, len(c.robot.positions[0]), (len(c.scene.points),)) for c in clips])
+    feat = robot_follow_displacements(batch, nearest)  # (sum N, 3H)
+    r_off = batch.robot_offsets
+    index = nearest + r_off[:-1][batch.scene_batch_index()]  # into all robot points
+    robot = batch.robot_positions.to(batch.scene_points.dtype)  # (T, sum R, 3)
+    expected = torch.cat([robot[t, index] - robot[0, index] for t in range(1, robot.shape[0])], dim=1)
+    assert feat.shape == (len(index), 3 * (robot.shape[0] - 1))
+    assert torch.equal(feat, expected)
+
+
 def test_warm_start_widens_the_scene_inputs_and_keeps_the_function(rng, tmp_path):
     cfg = fast_config(horizon=3)
     torch.manual_seed(0)

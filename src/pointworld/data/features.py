@@ -158,8 +158,12 @@ def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None 
         nearest = torch.cat([p.to(robot.device) for p in parts])  # (sum N,) within each clip's robot points
     # one gather for the whole batch, not one per clip: a planner's batch holds dozens of candidates
     index = nearest.to(robot.device) + r_off[:-1][batch.scene_batch_index().to(robot.device)]  # into all robot points
-    moves = robot[1:, index] - robot[0, index][None]  # (H, sum N, 3)
-    return moves.permute(1, 0, 2).reshape(moves.shape[1], -1)
+    # every robot point's r_t - r_0 first, then one row gather: the displacements already lie in the output's
+    # step-major layout, and indexing (T, sum R, 3) along its middle axis was 4x slower (a K = 16 planning batch)
+    T = robot.shape[0]
+    flat = robot.transpose(0, 1).reshape(robot.shape[1], 3 * T)  # (sum R, 3T): [r_0, r_1, ..., r_H]
+    moves = flat[:, 3:] - flat[:, :3].repeat(1, T - 1)  # (sum R, 3H)
+    return moves.index_select(0, index)
 
 
 def _nearest_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
