@@ -16,6 +16,7 @@ from pointworld.model.pointworld import PointWorldModel
 from pointworld.plan.candidates import Candidates, robot_flows_for, tcp_to_mount
 from pointworld.plan.dynamics import (
     ChunkedDynamics,
+    _nearest_at_start,
     gripper_follow_dynamics,
     gripper_follow_window,
     model_dynamics,
@@ -102,6 +103,20 @@ def test_gripper_follow_window_is_the_baseline_rule():
     ref, _ = GripperFollow(radius=0.05)(batch)  # (H, K N, 3) in the centred frame
     ref = ref.view(10, 3, -1, 3).transpose(0, 1) + centre[:, None, None]
     torch.testing.assert_close(ours, ref, atol=1e-5, rtol=0)
+
+
+def test_gripper_follow_finds_the_exact_nearest_robot_point_where_float32_cdist_does_not():
+    # 40 robot points 0.1 mm apart on a line, scene points 1 cm beside it, all 100 m from the origin: float32
+    # cdist (|x|^2 + |y|^2 - 2xy) is then off by ~1e-3 m^2, ten times the squared distances themselves
+    rng = np.random.default_rng(3)
+    line = np.zeros((2, 40, 3))
+    line[..., 0] = 100.0 + 1e-4 * np.arange(40)
+    scene = 100.0 + np.stack([rng.uniform(0, 4e-3, (2, 25)), np.full((2, 25), 0.01), np.zeros((2, 25))], -1)
+    points, robot = torch.tensor(scene, dtype=torch.float32), torch.tensor(line, dtype=torch.float32)
+    truth = torch.cdist(points.double(), robot.double()).argmin(dim=-1)  # (2, 25) in float64
+    assert torch.equal(_nearest_at_start(points, robot), truth)
+    assert not torch.equal(torch.cdist(points, robot).argmin(dim=-1), truth)  # what the search replaced
+    assert _nearest_at_start(points[:0], robot[:0]).shape == (0, 25)
 
 
 def _world_model() -> WorldModel:

@@ -30,6 +30,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from pointworld.geometry.neighbors import nearest_robot_points
 from pointworld.parallel import default_threads, split, thread_map
 from pointworld.plan.candidates import CandidateFlows, Candidates, robot_flows_for
 from pointworld.types import PackedBatch, SceneState, offsets_from_counts
@@ -186,14 +187,26 @@ def gripper_follow_window(radius: float) -> WindowFn:
 
     def window(points: torch.Tensor, scene: SceneState, flows: CandidateFlows) -> torch.Tensor:
         robot = flows.positions  # (K, T, R, 3)
-        dist, nearest = torch.cdist(points, robot[:, 0]).min(dim=-1)  # (K, N)
-        attached = (dist < radius).to(points.dtype)  # (K, N)
+        nearest = _nearest_at_start(points, robot[:, 0])  # (K, N)
         gather = nearest[:, None, :, None].expand(-1, robot.shape[1], -1, 3)  # (K, T, N, 3)
         carried = torch.gather(robot, 2, gather)  # (K, T, N, 3) nearest robot point over time
+        attached = ((points - carried[:, 0]).norm(dim=-1) < radius).to(points.dtype)  # (K, N), as GripperFollow
         moves = carried[:, 1:] - carried[:, :1]  # (K, H, N, 3)
         return points[:, None] + moves * attached[:, None, :, None]
 
     return window
+
+
+def _nearest_at_start(points: torch.Tensor, robot: torch.Tensor) -> torch.Tensor:
+    """(K, N, 3) scene points, (K, R, 3) robot points -> (K, N) int64 index of each point's nearest robot point,
+    candidate by candidate: on CPU the exact float64 search GripperFollow's kd-tree also gives (a float32 cdist
+    can pick a farther point of a near tie), and no (K, N, R) distance tensor (207 MB at K = 64 of 1.6k x 500)."""
+    if points.shape[0] == 0:
+        return torch.zeros(points.shape[:2], dtype=torch.int64, device=points.device)
+    if points.device.type != "cpu":
+        return torch.stack([torch.cdist(p, r).argmin(dim=1) for p, r in zip(points, robot)])
+    found = [nearest_robot_points(p.double().numpy(), r.double().numpy()[None])[1][0] for p, r in zip(points, robot)]
+    return torch.from_numpy(np.stack(found))
 
 
 def zero_motion_dynamics(window: int = 10, batch_size: int = 64) -> ChunkedDynamics:
