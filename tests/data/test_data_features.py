@@ -96,9 +96,9 @@ def test_candidates_of_one_scene_share_their_step_0_queries(rng, monkeypatch):
     clips += [other_scene, dataclasses.replace(base, robot=dataclasses.replace(base.robot, positions=other_start))]
 
     steps, follow_queries = [], []
-    points, nearest_index = neighbors.nearest_robot_points, features._nearest_index
+    points, nearest_index = neighbors.nearest_robot_points, features.nearest_robot_index
     monkeypatch.setattr(neighbors, "nearest_robot_points", lambda s, r, *a: steps.append(len(r)) or points(s, r, *a))
-    monkeypatch.setattr(features, "_nearest_index", lambda q, r: follow_queries.append(1) or nearest_index(q, r))
+    monkeypatch.setattr(features, "nearest_robot_index", lambda q, r: follow_queries.append(1) or nearest_index(q, r))
     batch = collate_clips(clips)
     queried, nearest = robot_queries(batch)  # the model's way: step 0's queries give the follow indices too
     got_features, got_follow = scene_features(queried), robot_follow_displacements(queried, nearest)

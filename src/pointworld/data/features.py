@@ -25,6 +25,7 @@ import torch
 from pointworld.geometry.differences import DEFAULT_DT, finite_differences
 from pointworld.geometry.neighbors import (
     nearest_robot_distance_torch,
+    nearest_robot_index,
     nearest_robot_points,
     nearest_robot_points_packed,
 )
@@ -153,7 +154,7 @@ def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None 
         raise ValueError(f"robot_offsets: clip {empty[0]} has no robot points")
     if nearest is None:
         s_off, r_cpu = batch.scene_offsets.tolist(), batch.robot_offsets.tolist()
-        parts = [_nearest_index(batch.scene_points[s_off[b] : s_off[b + 1]], robot[0, r_cpu[b] : r_cpu[b + 1]])
+        parts = [nearest_robot_index(batch.scene_points[s_off[b] : s_off[b + 1]], robot[0, r_cpu[b] : r_cpu[b + 1]])
                  for b in range(len(s_off) - 1)]  # fmt: skip
         nearest = torch.cat([p.to(robot.device) for p in parts])  # (sum N,) within each clip's robot points
     # one gather for the whole batch, not one per clip: a planner's batch holds dozens of candidates
@@ -166,10 +167,3 @@ def robot_follow_displacements(batch: PackedBatch, nearest: torch.Tensor | None 
     return moves.index_select(0, index)
 
 
-def _nearest_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
-    """(M,) index into ref (R, 3) of each query point's (M, 3) nearest ref point; blocked to bound memory."""
-    if query.device.type == "cpu":
-        _, index = nearest_robot_points(query.detach().double().numpy(), ref.detach().double().numpy()[None])
-        return torch.from_numpy(index[0])
-    parts = [torch.cdist(query[i : i + block], ref).argmin(dim=1) for i in range(0, query.shape[0], block)]
-    return torch.cat(parts) if parts else query.new_zeros(0, dtype=torch.long)

@@ -61,6 +61,16 @@ def nearest_robot_points(
     return distance, index
 
 
+def nearest_robot_index(query: torch.Tensor, ref: torch.Tensor, block: int = 4096) -> torch.Tensor:
+    """(M,) int64 index into ref (R, 3) of each query point's (M, 3) nearest ref point, on query's device: on the
+    CPU nearest_robot_points' exact float64 search; elsewhere torch.cdist's argmin in blocks of `block` rows."""
+    if query.device.type == "cpu":
+        _, index = nearest_robot_points(query.detach().double().numpy(), ref.detach().double().numpy()[None])
+        return torch.from_numpy(index[0])
+    parts = [torch.cdist(query[i : i + block], ref).argmin(dim=1) for i in range(0, query.shape[0], block)]
+    return torch.cat(parts) if parts else query.new_zeros(0, dtype=torch.long)
+
+
 def nearest_robot_distance_torch(
     scene_points: torch.Tensor,
     scene_offsets: torch.Tensor,

@@ -30,7 +30,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from pointworld.geometry.neighbors import nearest_robot_points
+from pointworld.geometry.neighbors import nearest_robot_index
 from pointworld.parallel import default_threads, split, thread_map
 from pointworld.plan.candidates import CandidateFlows, Candidates, robot_flows_for
 from pointworld.types import PackedBatch, SceneState, offsets_from_counts
@@ -203,10 +203,7 @@ def _nearest_at_start(points: torch.Tensor, robot: torch.Tensor) -> torch.Tensor
     can pick a farther point of a near tie), and no (K, N, R) distance tensor (207 MB at K = 64 of 1.6k x 500)."""
     if points.shape[0] == 0:
         return torch.zeros(points.shape[:2], dtype=torch.int64, device=points.device)
-    if points.device.type != "cpu":
-        return torch.stack([torch.cdist(p, r).argmin(dim=1) for p, r in zip(points, robot)])
-    found = [nearest_robot_points(p.double().numpy(), r.double().numpy()[None])[1][0] for p, r in zip(points, robot)]
-    return torch.from_numpy(np.stack(found))
+    return torch.stack([nearest_robot_index(p, r) for p, r in zip(points, robot)])
 
 
 def zero_motion_dynamics(window: int = 10, batch_size: int = 64) -> ChunkedDynamics:
